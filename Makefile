@@ -1,0 +1,41 @@
+# The two commands a new machine needs: `make serve` (the server with a demo session) and
+# `make test` (the whole suite). Each makes its own virtual environment on first use.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+HOST ?= 127.0.0.1
+PORT ?= 8000
+VISER_PORT ?= 8080
+
+.PHONY: serve test demo bench lint clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e .
+	touch $@
+
+$(BIN)/.installed-test: $(BIN)/.installed pyproject.toml
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+serve: $(BIN)/.installed
+	$(BIN)/handtune serve --demo --host $(HOST) --port $(PORT) --viser-port $(VISER_PORT)
+
+test: $(BIN)/.installed-test
+	bash scripts/install-chromium.sh
+	$(BIN)/python -m pytest
+
+demo: $(BIN)/.installed
+	$(BIN)/handtune simulate sessions/demo.npz --preset amputee-emg --seed 0
+	$(BIN)/handtune train sessions/demo.npz -o sessions/demo-decoder.json
+	$(BIN)/handtune evaluate sessions/demo.npz
+
+bench: $(BIN)/.installed-test
+	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+lint: $(BIN)/.installed-test
+	$(BIN)/ruff check backend tests bench
+
+clean:
+	rm -rf $(VENV) test-output

@@ -1,0 +1,199 @@
+"""The Kalman filter of Wu et al. (2003), as used by George et al. (sec. 2.6), with the
+state clipped to per-DOF bounds after every update (sec. 2.8).
+
+P, and so the Kalman gain K, never depends on the observations. The gain sequence from
+P0 = 0 is computed once, until it converges; decoding then runs the cheap recursion
+``x_t = clip((I - K_t H) A x_{t-1} + K_t z_t)`` with K_t constant after convergence.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+GAIN_TOLERANCE = 1e-13  # relative change of K at which the gain sequence is taken as converged
+MAX_GAIN_STEPS = 5000
+
+
+def fit_kalman(
+    kinematics: np.ndarray, features: np.ndarray, pairs: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares Kalman model (Wu et al. 2003, eqs. 3-4), with pseudo-inverses so that a
+    DOF that never moves does not break training.
+
+    Args:
+        kinematics: (T, D) state samples.
+        features: (T, k) observation samples.
+        pairs: (T-1,) bool, True where samples t and t+1 are consecutive in time (inside one
+            trial segment); None means all are.
+
+    Returns:
+        A (D, D), W (D, D), H (k, D), Q (k, k).
+    """
+    x = np.asarray(kinematics, dtype=np.float64)
+    z = np.asarray(features, dtype=np.float64)
+    if x.ndim != 2 or z.ndim != 2:
+        raise ValueError(f"expected 2-D kinematics and features, got {x.shape} and {z.shape}")
+    if x.shape[0] != z.shape[0]:
+        raise ValueError(f"kinematics has {x.shape[0]} samples but features has {z.shape[0]}")
+    n = x.shape[0]
+    if pairs is None:
+        pairs = np.ones(max(n - 1, 0), dtype=bool)
+    pairs = np.asarray(pairs, dtype=bool)
+    if pairs.shape != (max(n - 1, 0),):
+        raise ValueError(f"pairs: expected shape ({n - 1},), got {pairs.shape}")
+    if not np.all(np.isfinite(x)) or not np.all(np.isfinite(z)):
+        raise ValueError("kinematics and features must be finite")
+    x1 = x[:-1][pairs].T  # (D, M1)
+    x2 = x[1:][pairs].T
+    m1 = x1.shape[1]
+    if m1 == 0 or n == 0:
+        raise ValueError("no consecutive sample pairs to fit the state model")
+    a = x2 @ x1.T @ np.linalg.pinv(x1 @ x1.T)
+    w = (x2 @ x2.T - a @ x1 @ x2.T) / m1
+    xt, zt = x.T, z.T
+    h = zt @ xt.T @ np.linalg.pinv(xt @ xt.T)
+    q = (zt @ zt.T - h @ xt @ zt.T) / n
+    return a, (w + w.T) / 2, h, (q + q.T) / 2
+
+
+def gain_sequence(
+    a: np.ndarray, w: np.ndarray, h: np.ndarray, q: np.ndarray
+) -> np.ndarray:
+    """Kalman gains K_1..K_n from P0 = 0 until K stops changing; K_n then holds for ever.
+
+    Returns:
+        (n, D, k) gains.
+    """
+    d = a.shape[0]
+    p = np.zeros((d, d))
+    gains = []
+    eye = np.eye(d)
+    for _ in range(MAX_GAIN_STEPS):
+        p_prior = a @ p @ a.T + w
+        s = h @ p_prior @ h.T + q
+        ph = p_prior @ h.T
+        try:
+            k = np.linalg.solve(s, ph.T).T  # K = P⁻Hᵀ S⁻¹ (S symmetric)
+        except np.linalg.LinAlgError:
+            k = ph @ np.linalg.pinv(s)
+        p = (eye - k @ h) @ p_prior
+        if gains and np.max(np.abs(k - gains[-1])) <= GAIN_TOLERANCE * max(
+            np.max(np.abs(k)), 1e-300
+        ):
+            break
+        gains.append(k)
+    return np.asarray(gains)
+
+
+def _bounds(lower: ArrayLike, upper: ArrayLike, d: int) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.broadcast_to(np.asarray(lower, dtype=np.float64), (d,)).copy()
+    hi = np.broadcast_to(np.asarray(upper, dtype=np.float64), (d,)).copy()
+    if np.any(lo > hi):
+        raise ValueError(f"state bounds: lower {lo} exceeds upper {hi}")
+    return lo, hi
+
+
+class KalmanFilter:
+    """Kalman filter decoder: state = kinematics (D), observation = features (k).
+
+    ``fit`` learns A, W, H, Q (Wu et al. 2003) and the gain sequence; ``decode`` runs the
+    clipped recursion over a batch, ``stepper`` gives the same recursion one frame at a time.
+    """
+
+    def fit(
+        self, kinematics: np.ndarray, features: np.ndarray, pairs: np.ndarray | None = None
+    ) -> KalmanFilter:
+        self.A_, self.W_, self.H_, self.Q_ = fit_kalman(kinematics, features, pairs)
+        self._prepare()
+        return self
+
+    @classmethod
+    def from_matrices(cls, a: ArrayLike, w: ArrayLike, h: ArrayLike, q: ArrayLike) -> KalmanFilter:
+        """A fitted filter from stored matrices (a decoder file)."""
+        kf = cls()
+        kf.A_, kf.W_, kf.H_, kf.Q_ = (np.asarray(m, dtype=np.float64) for m in (a, w, h, q))
+        kf._prepare()
+        return kf
+
+    def _prepare(self) -> None:
+        self.gains_ = gain_sequence(self.A_, self.W_, self.H_, self.Q_)  # (n, D, k)
+        d = self.A_.shape[0]
+        # Transition of the recursion per gain step: (I - K H) A.
+        self.transitions_ = (np.eye(d) - self.gains_ @ self.H_) @ self.A_  # (n, D, D)
+
+    @property
+    def n_dofs(self) -> int:
+        return self.A_.shape[0]
+
+    @property
+    def n_features(self) -> int:
+        return self.H_.shape[0]
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "gains_"):
+            raise RuntimeError("KalmanFilter is not fitted: call fit() first")
+
+    def decode(
+        self, features: np.ndarray, lower: ArrayLike = -1.0, upper: ArrayLike = 1.0
+    ) -> np.ndarray:
+        """Decode (T, k) features to (T, D) states from x0 = 0, P0 = 0, clipping the state to
+        [lower, upper] per DOF after each update and keeping the clipped state."""
+        self._check_fitted()
+        z = np.asarray(features, dtype=np.float64)
+        if z.ndim != 2 or z.shape[1] != self.n_features:
+            raise ValueError(f"features: expected shape (T, {self.n_features}), got {z.shape}")
+        d = self.n_dofs
+        lo, hi = _bounds(lower, upper, d)
+        n_steps = len(self.gains_)
+        drive = z @ self.gains_[-1].T  # K z for the converged part
+        head = min(n_steps, len(z))
+        drive[:head] = np.einsum("tdk,tk->td", self.gains_[:head], z[:head])
+        out = np.empty_like(drive)
+        x = np.zeros(d)
+        transitions = self.transitions_
+        for t in range(head):
+            x = np.minimum(np.maximum(transitions[t] @ x + drive[t], lo), hi)
+            out[t] = x
+        m = transitions[-1]
+        dot, minimum, maximum = np.dot, np.minimum, np.maximum
+        for t in range(head, len(z)):
+            x = minimum(maximum(dot(m, x) + drive[t], lo), hi)
+            out[t] = x
+        return out
+
+    def stepper(self, lower: ArrayLike = -1.0, upper: ArrayLike = 1.0) -> KalmanStepper:
+        """A live form of :meth:`decode`: ``step(z)`` gives the same states, frame by frame."""
+        self._check_fitted()
+        return KalmanStepper(self, lower, upper)
+
+
+class KalmanStepper:
+    """Stateful one-frame-at-a-time decoding; equals :meth:`KalmanFilter.decode` step for step."""
+
+    def __init__(self, kf: KalmanFilter, lower: ArrayLike = -1.0, upper: ArrayLike = 1.0):
+        self._gains = kf.gains_
+        self._transitions = kf.transitions_
+        self._n_features = kf.n_features
+        self.set_bounds(lower, upper)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to x = 0, P = 0."""
+        self._t = 0
+        self.x = np.zeros(self._transitions.shape[1])
+
+    def set_bounds(self, lower: ArrayLike, upper: ArrayLike) -> None:
+        """Move the state bounds (a gain change); takes effect on the next step."""
+        self._lo, self._hi = _bounds(lower, upper, self._transitions.shape[1])
+
+    def step(self, z: np.ndarray) -> np.ndarray:
+        """One (k,) observation -> the (D,) clipped state (a copy)."""
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (self._n_features,):
+            raise ValueError(f"frame: expected shape ({self._n_features},), got {z.shape}")
+        i = min(self._t, len(self._gains) - 1)
+        x = self._transitions[i] @ self.x + self._gains[i] @ z
+        self.x = np.minimum(np.maximum(x, self._lo), self._hi)
+        self._t += 1
+        return self.x.copy()

@@ -1,0 +1,42 @@
+"""Reaction lag between the cue and the participant's activity (DESIGN.md, "Lag")."""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_LAG_S = 1.0
+
+
+def estimate_lag(
+    kinematics: np.ndarray, features: np.ndarray, rate_hz: float, max_lag_s: float = MAX_LAG_S
+) -> int:
+    """Lag L in samples (0..max_lag_s) maximising the correlation of the summed |cue| at t with
+    the summed z-scored feature activity at t + L.
+
+    Activity is the magnitude of each channel's z-score, so channels that fall with movement
+    (or follow the cue's sign) count as much as those that rise.
+
+    Args:
+        kinematics: (T, D) cue.
+        features: (T, C) features.
+    """
+    cue = np.abs(np.asarray(kinematics, dtype=np.float64)).sum(axis=1)
+    z = np.asarray(features, dtype=np.float64)
+    std = z.std(axis=0)
+    informative = std > 0
+    if not informative.any() or cue.std() == 0:
+        return 0
+    activity = np.abs((z[:, informative] - z[:, informative].mean(axis=0)) / std[informative])
+    activity = activity.sum(axis=1)
+    cue = cue - cue.mean()
+    activity = activity - activity.mean()
+    n = len(cue)
+    max_lag = int(min(round(max_lag_s * rate_hz), n - 2))
+    scores = np.array(
+        [
+            np.dot(cue[: n - lag], activity[lag:])
+            / (np.linalg.norm(cue[: n - lag]) * np.linalg.norm(activity[lag:]) + 1e-300)
+            for lag in range(max_lag + 1)
+        ]
+    )
+    return int(np.argmax(scores))
