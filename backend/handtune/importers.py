@@ -1,0 +1,406 @@
+"""Importers: the files people have -> training sessions.
+
+:func:`import_file` dispatches on a format name (:data:`FORMATS`):
+
+- ``"raw"``: a raw session ``.npz`` (:mod:`handtune.features.raw`), turned into 30 Hz features.
+- ``"mat"``: a MATLAB ``.mat`` holding either the keys of format 1 (``features``,
+  ``kinematics``, ``rate_hz``, ``trial_bounds``, ``channel_kinds``, ``dof_names`` and the
+  optional ones; ``trial_bounds`` 0-based ``[start, stop)`` sample indices, as in the ``.npz``)
+  or the keys of the raw format (``emg``, ``neural``, ``spike_times``, ...). Version 5 files
+  are read by :func:`scipy.io.loadmat`; version 7.3 (HDF5) files by h5py, MATLAB's
+  column-major layout undone (a MATLAB ``N x 32`` matrix is an ``(N, 32)`` array) and large raw
+  signals read in row chunks. Strings may be char matrices or cell arrays of char; ``meta`` is a
+  JSON string.
+- ``"ninapro"``: a NinaPro DB1/DB2 exercise file (:func:`import_ninapro`).
+
+Every importer returns a validated :class:`~handtune.session.Session` or raises
+:class:`ImportFormatError` (a :class:`~handtune.session.SessionError`) naming the key.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.io
+import scipy.signal
+
+from handtune.features import emg_feature_names, emg_features, raw_to_session
+from handtune.features.framing import FRAME_RATE_HZ, FrameSchedule
+from handtune.features.raw import RAW_KEYS
+from handtune.session import DOF_NAMES, OPTIONAL_KEYS, REQUIRED_KEYS, Session, SessionError
+
+FORMATS = ("mat", "ninapro", "raw")
+Progress = Callable[[float], Any]
+
+NINAPRO_CITATION = (
+    "Atzori M. et al., Electromyography data for non-invasive naturally-controlled robotic "
+    "hand prostheses, Scientific Data 1:140053 (2014)"
+)
+# NinaPro DB1 exercise 1 restimulus code -> (label, {DOF: cue}); ../shared/data/ninapro-db1/
+# README.md. Codes 5-8 (ring, little) move no DOF of this hand: their trials keep an all-zero
+# cue, i.e. every DOF is unintended there -- still useful for scoring unintended movement.
+NINAPRO_DB1_E1: dict[int, tuple[str, dict[str, float]]] = {
+    1: ("index_flex+", {"index_flex": 1.0}),
+    2: ("index_flex-", {"index_flex": -1.0}),
+    3: ("middle_flex+", {"middle_flex": 1.0}),
+    4: ("middle_flex-", {"middle_flex": -1.0}),
+    5: ("ring_flex+", {}),
+    6: ("ring_flex-", {}),
+    7: ("little_flex+", {}),
+    8: ("little_flex-", {}),
+    9: ("thumb_abd-", {"thumb_abd": -1.0}),
+    10: ("thumb_abd+", {"thumb_abd": 1.0}),
+    11: ("thumb_flex+", {"thumb_flex": 1.0}),
+    12: ("thumb_flex-", {"thumb_flex": -1.0}),
+}
+
+_STRING_KEYS = {"channel_kinds", "dof_names", "channel_names", "trial_movements"}
+_SCALAR_KEYS = {
+    "rate_hz",
+    "format",
+    "emg_rate_hz",
+    "neural_rate_hz",
+    "kinematics_rate_hz",
+    "neural_electrodes",
+    "duration_s",
+}
+_VECTOR_KEYS = {"spike_times", "spike_electrodes"}
+_LAZY_KEYS = {"emg", "neural"}  # raw signals: row-sliced on demand, never loaded whole
+
+
+# what scipy.io.loadmat raises on files that are not MATLAB v5 (some straight from its parser)
+_MAT_ERRORS = (
+    scipy.io.matlab.MatReadError,
+    ValueError,
+    OSError,
+    EOFError,
+    IndexError,
+    KeyError,
+    TypeError,
+    NotImplementedError,
+)
+
+
+class ImportFormatError(SessionError):
+    """A file to import is malformed; the message names the file, the key and the problem."""
+
+
+def import_file(
+    format: str, path: str | os.PathLike[str], progress: Progress | None = None
+) -> Session:
+    """Import ``path`` as ``format`` (one of :data:`FORMATS`)."""
+    if format == "raw":
+        return raw_to_session(path, progress)
+    if format == "mat":
+        return import_mat(path, progress)
+    if format == "ninapro":
+        session = import_ninapro(path)
+        if progress is not None:
+            progress(1.0)
+        return session
+    raise ImportFormatError(f"format: unknown format {format!r} (expected one of {FORMATS})")
+
+
+# -- MATLAB ---------------------------------------------------------------------------------
+def import_mat(path: str | os.PathLike[str], progress: Progress | None = None) -> Session:
+    """A MATLAB ``.mat`` (v5 or v7.3) with format-1 or raw-format keys -> Session."""
+    path = Path(path)
+    with _mat_variables(path) as variables:
+        values = {key: _normalise(path, key, value) for key, value in variables.items()}
+        if "features" in values:
+            unknown = sorted(set(values) - set(REQUIRED_KEYS + OPTIONAL_KEYS))
+            if unknown:
+                raise ImportFormatError(f"{path.name}: {unknown[0]}: unknown key for format 1")
+            values.pop("format", None)
+            if "meta" in values:
+                values["meta"] = _json_object(path, values["meta"])
+            if "trial_bounds" in values:
+                values["trial_bounds"] = _integral(path, "trial_bounds", values["trial_bounds"])
+            missing = [k for k in REQUIRED_KEYS if k not in values]
+            if missing:
+                raise ImportFormatError(f"{path.name}: {missing[0]}: missing key")
+            session = Session(**values)
+            if progress is not None:
+                progress(1.0)
+            return session
+        if set(values) & set(RAW_KEYS):
+            return raw_to_session(values, progress)
+        raise ImportFormatError(
+            f"{path.name}: neither format-1 keys (features, ...) nor raw keys (emg, neural, ...)"
+        )
+
+
+@contextmanager
+def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
+    """The file's variables; v7.3 matrices as lazy row-sliceable views (file open meanwhile)."""
+    if not path.is_file():
+        raise ImportFormatError(f"{path.name}: no such file")
+    import h5py  # only for v7.3 files; the numeric core never needs it
+
+    if h5py.is_hdf5(path):
+        with h5py.File(path, "r") as f:
+            yield {
+                name: _h5_value(f, f[name], name)
+                for name in f
+                if not name.startswith("#")  # '#refs#', '#subsystem#': MATLAB internals
+            }
+        return
+    try:
+        data = scipy.io.loadmat(path, squeeze_me=False, chars_as_strings=True)
+    except _MAT_ERRORS as exc:
+        raise ImportFormatError(f"{path.name}: not a readable MATLAB file: {exc}") from None
+    yield {key: value for key, value in data.items() if not key.startswith("__")}
+
+
+class _MatlabMatrix:
+    """An h5py dataset seen in MATLAB's orientation: ``m[a:b]`` reads rows a..b only."""
+
+    def __init__(self, dataset: Any) -> None:
+        self._dataset = dataset
+        self.shape = tuple(reversed(dataset.shape))
+        self.dtype = dataset.dtype
+        self.ndim = len(self.shape)
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        if self.ndim != 2:
+            return np.asarray(self)[rows]
+        return np.asarray(self._dataset[:, rows]).T
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        value = np.asarray(self._dataset[()]).T
+        return value if dtype is None else value.astype(dtype)
+
+
+def _h5_value(f: Any, obj: Any, name: str) -> Any:
+    import h5py
+
+    if isinstance(obj, h5py.Group):
+        raise ImportFormatError(f"{name}: MATLAB structs are not supported (save plain arrays)")
+    kind = obj.attrs.get("MATLAB_class", b"")
+    kind = kind.decode() if isinstance(kind, bytes) else str(kind)
+    if obj.attrs.get("MATLAB_empty", 0):
+        return np.zeros((0,)) if kind != "char" else np.asarray([], dtype=str)
+    if kind == "char":
+        codes = np.asarray(obj[()]).T  # MATLAB (rows, length) char matrix
+        codes = np.atleast_2d(codes)
+        return np.asarray(["".join(map(chr, row)).rstrip() for row in codes], dtype=str)
+    if kind == "cell":
+        refs = np.asarray(obj[()]).T.ravel()
+        items = [_h5_value(f, f[ref], name) for ref in refs]
+        return np.asarray(
+            [str(np.asarray(item).ravel()[0]) if np.size(item) else "" for item in items]
+        )
+    if obj.dtype.kind in "SO":  # plain HDF5 strings (not written by MATLAB)
+        value = np.asarray(obj[()])
+        decode = np.vectorize(
+            lambda s: s.decode() if isinstance(s, bytes) else str(s), otypes=[str]
+        )
+        return decode(value) if value.size else np.asarray([], dtype=str)
+    return _MatlabMatrix(obj)
+
+
+def _normalise(path: Path, key: str, value: Any) -> Any:
+    """MATLAB's everything-is-a-matrix -> the shapes the formats expect, by the key's role."""
+    if key in _LAZY_KEYS:
+        return value
+    value = np.asarray(value)
+    if value.dtype.hasobject:  # v5 cell array of strings
+        value = np.asarray([_cell_string(path, key, item) for item in value.ravel()], dtype=str)
+    if key in _STRING_KEYS:
+        if value.dtype.kind != "U":
+            raise ImportFormatError(f"{path.name}: {key}: expected strings, got {value.dtype}")
+        return np.char.rstrip(value.ravel())
+    if key == "meta":
+        if value.dtype.kind != "U" or value.size != 1:
+            raise ImportFormatError(f"{path.name}: meta: expected one JSON string")
+        return np.asarray(str(value.ravel()[0]))
+    if key in _SCALAR_KEYS:
+        if value.size != 1:
+            raise ImportFormatError(
+                f"{path.name}: {key}: expected a scalar, got shape {value.shape}"
+            )
+        return value.reshape(())
+    if key in _VECTOR_KEYS:
+        if value.ndim > 2 or (value.ndim == 2 and min(value.shape) > 1):
+            raise ImportFormatError(
+                f"{path.name}: {key}: expected a vector, got shape {value.shape}"
+            )
+        return value.ravel()
+    return value
+
+
+def _cell_string(path: Path, key: str, item: Any) -> str:
+    item = np.asarray(item)
+    if item.size == 0:
+        return ""
+    if item.dtype.kind != "U":
+        raise ImportFormatError(f"{path.name}: {key}: cell entries must be strings")
+    return str(item.ravel()[0])
+
+
+def _integral(path: Path, key: str, value: Any) -> np.ndarray:
+    value = np.asarray(value)
+    if value.dtype.kind == "f":
+        if not np.all(np.isfinite(value)) or np.any(value != np.round(value)):
+            raise ImportFormatError(f"{path.name}: {key}: expected whole numbers")
+        value = value.astype(np.int64)
+    return value
+
+
+def _json_object(path: Path, value: Any) -> dict[str, Any]:
+    import json
+
+    try:
+        meta = json.loads(str(value))
+    except json.JSONDecodeError as exc:
+        raise ImportFormatError(f"{path.name}: meta: not valid JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise ImportFormatError(f"{path.name}: meta: expected a JSON object")
+    return meta
+
+
+# -- NinaPro --------------------------------------------------------------------------------
+def import_ninapro(
+    path: str | os.PathLike[str],
+    *,
+    emg_rate_hz: float | None = None,
+    mapping: Mapping[int, tuple[str, Mapping[str, float]]] | None = None,
+) -> Session:
+    """A NinaPro DB1/DB2 exercise file -> Session at 30 Hz with all six DOFs.
+
+    Reads ``emg``, ``restimulus`` and ``rerepetition`` (and ``subject``, ``exercise``,
+    ``frequency`` when present).
+
+    - **Rate.** ``emg_rate_hz``, else the file's ``frequency``, else 100 Hz for 10 electrodes
+      (DB1) and 2 kHz for 12 (DB2).
+    - **Features.** At 100 Hz the EMG is DB1's rectified RMS envelope already: it is kept and
+      resampled to 30 Hz by ``resample_poly(x, 3, 10)`` (output sample j is the instant
+      j/30 s). At any other rate the EMG is raw and becomes MAV features
+      (:func:`~handtune.features.emg_features`: C single-ended + C(C-1)/2 pairs).
+    - **Trials** are the runs of one nonzero ``restimulus`` code in the label taken at the 30 Hz
+      frames (nearest raw sample, never a resampled label).
+    - **Cue.** Over each trial the code's DOFs get a step to their cue value (+1 flexion,
+      abduction, pronation; -1 the opposite), 0 elsewhere; ``mapping`` gives code ->
+      (label, {DOF: value}). The default is DB1 exercise 1 (:data:`NINAPRO_DB1_E1`), where codes
+      5-8 (ring, little) stay trials with an all-zero cue. Other exercises need a ``mapping``.
+
+    Raises:
+        ImportFormatError: a key is missing or malformed, or there is no mapping for the exercise.
+    """
+    path = Path(path)
+    with _mat_variables(path) as variables:
+        data = {k: np.asarray(v) for k, v in variables.items() if k in _NINAPRO_KEYS}
+    for key in ("emg", "restimulus"):
+        if key not in data:
+            raise ImportFormatError(f"{path.name}: {key}: missing key (not a NinaPro file?)")
+    emg = data["emg"].astype(np.float64)
+    if emg.ndim != 2:
+        raise ImportFormatError(f"{path.name}: emg: expected (N, electrodes), got {emg.shape}")
+    label = data["restimulus"].ravel()
+    if len(label) != len(emg):
+        raise ImportFormatError(
+            f"{path.name}: restimulus: {len(label)} samples but emg has {len(emg)}"
+        )
+    exercise = _int_or_none(data.get("exercise"))
+    database = "DB1" if emg.shape[1] == 10 else "DB2" if emg.shape[1] == 12 else "NinaPro"
+    rate = _ninapro_rate(path, emg, data, emg_rate_hz)
+    if mapping is None:
+        if (database, exercise) != ("DB1", 1):
+            raise ImportFormatError(
+                f"{path.name}: no DOF mapping for {database} exercise {exercise}; pass "
+                "mapping={code: (label, {dof: cue})}"
+            )
+        mapping = NINAPRO_DB1_E1
+    for code, (_, cue) in mapping.items():
+        for dof in cue:
+            if dof not in DOF_NAMES:
+                raise ImportFormatError(f"mapping: code {code}: unknown DOF {dof!r}")
+
+    if rate == 100.0:
+        features = scipy.signal.resample_poly(emg, 3, 10, axis=0)
+        # output sample j is the instant j/30 s = input sample j * 10/3
+        index = np.round(np.arange(len(features)) * 10.0 / 3.0).astype(np.int64)
+        names = [f"emg{i}" for i in range(emg.shape[1])]
+        how = "RMS envelope kept, resampled 100 -> 30 Hz by resample_poly(x, 3, 10)"
+    else:
+        features = emg_features(emg, rate)
+        index = FrameSchedule(rate).end(np.arange(len(features))) - 1  # each frame's last sample
+        names = emg_feature_names(emg.shape[1])
+        how = f"raw EMG at {rate:g} Hz -> MAV features (handtune.features.emg_features)"
+    frame_label = label[np.minimum(index, len(label) - 1)].astype(np.int64)
+
+    change = np.flatnonzero(np.diff(frame_label) != 0) + 1
+    starts = np.concatenate([[0], change])
+    stops = np.concatenate([change, [len(frame_label)]])
+    runs = [(a, b) for a, b in zip(starts, stops, strict=True) if frame_label[a] != 0]
+    unknown = sorted({int(frame_label[a]) for a, _ in runs} - set(mapping))
+    if unknown:
+        raise ImportFormatError(f"{path.name}: restimulus: code {unknown[0]} is not in the mapping")
+    kinematics = np.zeros((len(features), len(DOF_NAMES)))
+    movements = []
+    for a, b in runs:
+        name, cue = mapping[int(frame_label[a])]
+        for dof, value in cue.items():
+            kinematics[a:b, DOF_NAMES.index(dof)] = np.clip(value, -1.0, 1.0)
+        movements.append(name)
+    repetition = data.get("rerepetition")
+    meta = {
+        "source": f"NinaPro {database}",
+        "file": path.name,
+        "subject": _int_or_none(data.get("subject")),
+        "exercise": exercise,
+        "citation": NINAPRO_CITATION,
+        "emg_rate_hz": rate,
+        "features": how,
+        "cue": "step to the mapped DOF value over each restimulus run",
+    }
+    if repetition is not None and len(repetition.ravel()) == len(label):
+        meta["trial_repetitions"] = [
+            int(repetition.ravel()[min(index[a], len(label) - 1)]) for a, _ in runs
+        ]
+    if not runs:
+        raise ImportFormatError(f"{path.name}: restimulus: no movement (all codes are 0)")
+    return Session(
+        features=features,
+        kinematics=kinematics,
+        rate_hz=float(FRAME_RATE_HZ),
+        trial_bounds=np.asarray(runs, dtype=np.int64),
+        channel_kinds=("emg",) * features.shape[1],
+        dof_names=DOF_NAMES,
+        channel_names=tuple(names),
+        trial_movements=tuple(movements),
+        meta=meta,
+    )
+
+
+_NINAPRO_KEYS = {"emg", "restimulus", "rerepetition", "subject", "exercise", "frequency"}
+
+
+def _ninapro_rate(path: Path, emg: np.ndarray, data: dict, given: float | None) -> float:
+    if given is not None:
+        rate = float(given)
+    elif "frequency" in data and data["frequency"].size == 1:
+        rate = float(data["frequency"].ravel()[0])
+    elif emg.shape[1] == 10:
+        rate = 100.0
+    elif emg.shape[1] == 12:
+        rate = 2000.0
+    else:
+        raise ImportFormatError(
+            f"{path.name}: emg: {emg.shape[1]} electrodes is neither DB1 (10) nor DB2 (12); "
+            "pass emg_rate_hz"
+        )
+    if not np.isfinite(rate) or rate <= 0:
+        raise ImportFormatError(f"{path.name}: emg rate {rate} Hz is not a positive number")
+    return rate
+
+
+def _int_or_none(value: Any) -> int | None:
+    if value is None or np.size(value) != 1:
+        return None
+    return int(np.asarray(value).ravel()[0])
