@@ -17,7 +17,8 @@ def make_session(
     n_trials: int = 4, n_channels: int = 5, n_dofs: int = 2, seed: int = 0, **overrides
 ) -> Session:
     """A small valid session: trials of 30 samples with 20 samples of rest between them, each
-    trial cueing one DOF (alternating DOFs and signs)."""
+    trial cueing one DOF (alternating DOFs and signs). Features behave like MAV or firing
+    rates: non-negative, each channel rising with effort in some DOF directions."""
     rng = np.random.default_rng(seed)
     trial_len, rest = 30, 20
     t = rest + n_trials * (trial_len + rest)
@@ -30,7 +31,8 @@ def make_session(
         kinematics[start : start + trial_len, i % n_dofs] = sign * ramp
         bounds.append((start, start + trial_len))
     mixing = rng.normal(size=(n_dofs, n_channels))
-    features = kinematics @ mixing + 0.1 * rng.normal(size=(t, n_channels))
+    activity = np.maximum(kinematics @ mixing, 0) + np.maximum(-kinematics @ mixing[::-1], 0)
+    features = 1.0 + activity + 0.1 * rng.normal(size=(t, n_channels))
     fields = dict(
         features=features,
         kinematics=kinematics,

@@ -13,8 +13,8 @@ def estimate_lag(
     """Lag L in samples (0..max_lag_s) maximising the correlation of the summed |cue| at t with
     the summed z-scored feature activity at t + L.
 
-    Activity is the magnitude of each channel's z-score, so channels that fall with movement
-    (or follow the cue's sign) count as much as those that rise.
+    Firing rates and EMG MAV rise with effort, so the signed sum of z-scores follows the
+    participant's total activity (a magnitude would peak at rest when the cue is mostly on).
 
     Args:
         kinematics: (T, D) cue.
@@ -26,8 +26,7 @@ def estimate_lag(
     informative = std > 0
     if not informative.any() or cue.std() == 0:
         return 0
-    activity = np.abs((z[:, informative] - z[:, informative].mean(axis=0)) / std[informative])
-    activity = activity.sum(axis=1)
+    activity = ((z[:, informative] - z[:, informative].mean(axis=0)) / std[informative]).sum(axis=1)
     cue = cue - cue.mean()
     activity = activity - activity.mean()
     n = len(cue)
