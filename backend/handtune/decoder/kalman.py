@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.signal import lfilter
 
+# Converged decoding alternates linear runs (chunks of _FIRST_CHUNK.._MAX_CHUNK samples) with
+# clipped steps one by one (_FIRST_STEPS.._MAX_STEPS of them) where the state meets a bound.
+_FIRST_CHUNK, _MAX_CHUNK = 64, 4096
+_FIRST_STEPS, _MAX_STEPS = 4, 512
+_MAX_MODE_CONDITION = 1e6
 GAIN_TOLERANCE = 1e-13  # relative change of K at which the gain sequence is taken as converged
 MAX_GAIN_STEPS = 5000
 
@@ -117,6 +123,7 @@ class KalmanFilter:
         return kf
 
     def _prepare(self) -> None:
+        self.__dict__.pop("modes_", None)
         self.gains_ = gain_sequence(self.A_, self.W_, self.H_, self.Q_)  # (n, D, k)
         d = self.A_.shape[0]
         # Transition of the recursion per gain step: (I - K H) A.
@@ -155,12 +162,66 @@ class KalmanFilter:
         for t in range(head):
             x = np.minimum(np.maximum(transitions[t] @ x + drive[t], lo), hi)
             out[t] = x
-        m = transitions[-1]
-        dot, minimum, maximum = np.dot, np.minimum, np.maximum
-        for t in range(head, len(z)):
-            x = minimum(maximum(dot(m, x) + drive[t], lo), hi)
-            out[t] = x
+        if head < len(z):
+            self._steady(drive, out, x, head, lo, hi)
         return out
+
+    def _steady(
+        self, drive: np.ndarray, out: np.ndarray, x: np.ndarray, t: int, lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
+        """The converged part of the recursion, written into ``out[t:]``.
+
+        While the state stays inside its bounds the recursion is linear, x_t = M x_{t-1} + b_t;
+        in M's eigenbasis that is one first-order IIR filter per mode, which ``lfilter`` runs
+        in C. Where a run leaves the bounds, plain clipped steps take over until the state has
+        been inside for a few steps. The result equals the step-by-step loop to rounding.
+        """
+        m = self.transitions_[-1]
+        dot, minimum, maximum = np.dot, np.minimum, np.maximum
+        n = len(drive)
+        modes = self._modes()
+        chunk, stepped = _FIRST_CHUNK, _FIRST_STEPS
+        while t < n:
+            if modes is not None:
+                eigenvalues, basis, inverse = modes
+                stop = min(n, t + chunk)
+                w = drive[t:stop] @ inverse.T
+                y0 = inverse @ x
+                y = np.empty_like(w)
+                for k, lam in enumerate(eigenvalues):
+                    y[:, k] = lfilter([1.0], [1.0, -lam], w[:, k], zi=[lam * y0[k]])[0]
+                run = (y @ basis.T).real
+                outside = np.flatnonzero(np.any((run < lo) | (run > hi), axis=1))
+                accepted = int(outside[0]) if outside.size else stop - t
+                out[t : t + accepted] = run[:accepted]
+                if accepted:
+                    x = run[accepted - 1].copy()
+                t += accepted
+                if outside.size == 0:
+                    chunk = min(chunk * 2, _MAX_CHUNK)
+                    continue
+                # Leaving the bounds soon after a linear run began means the state is riding a
+                # bound: step longer before trying again.
+                chunk = _FIRST_CHUNK
+                stepped = _FIRST_STEPS if accepted >= _FIRST_CHUNK // 2 else min(
+                    stepped * 2, _MAX_STEPS
+                )
+            for t in range(t, min(n, t + (stepped if modes is not None else n))):
+                x = minimum(maximum(dot(m, x) + drive[t], lo), hi)
+                out[t] = x
+            t += 1
+
+    def _modes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Eigen-decomposition of the converged transition, or None when it is too
+        ill-conditioned to run the recursion in its eigenbasis."""
+        if not hasattr(self, "modes_"):
+            eigenvalues, basis = np.linalg.eig(self.transitions_[-1])
+            if np.linalg.cond(basis) > _MAX_MODE_CONDITION:
+                self.modes_ = None
+            else:
+                self.modes_ = (eigenvalues, basis, np.linalg.inv(basis))
+        return self.modes_
 
     def stepper(self, lower: ArrayLike = -1.0, upper: ArrayLike = 1.0) -> KalmanStepper:
         """A live form of :meth:`decode`: ``step(z)`` gives the same states, frame by frame."""
