@@ -1,0 +1,51 @@
+"""Offline evaluation: trial split, metrics, fast per-DOF optimisation of thresholds and gains,
+the evaluation protocols and the intended / unintended frontier (DESIGN.md, "Split",
+"Metrics", "Optimisation"). The multi-session study lives in :mod:`.study`."""
+
+from .frontier import DEFAULT_WEIGHTS, FrontierPoint, frontier, frontier_points
+from .metrics import (
+    HOLD_WINDOW,
+    Scores,
+    hold_duration,
+    intended_rmse,
+    score_output,
+    trial_rmse,
+    unintended_rmse,
+)
+from .optimize import (
+    GAIN_BOUNDS,
+    THRESHOLD_BOUNDS,
+    XATOL,
+    OptimizationResult,
+    optimize_decoder,
+    optimize_parameters,
+)
+from .protocol import PROTOCOLS, evaluate_decoder, evaluate_session
+from .scoring import TrialScorer, default_test_trials
+from .split import split_trials
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "GAIN_BOUNDS",
+    "HOLD_WINDOW",
+    "PROTOCOLS",
+    "THRESHOLD_BOUNDS",
+    "XATOL",
+    "FrontierPoint",
+    "OptimizationResult",
+    "Scores",
+    "TrialScorer",
+    "default_test_trials",
+    "evaluate_decoder",
+    "evaluate_session",
+    "frontier",
+    "frontier_points",
+    "hold_duration",
+    "intended_rmse",
+    "optimize_decoder",
+    "optimize_parameters",
+    "score_output",
+    "split_trials",
+    "trial_rmse",
+    "unintended_rmse",
+]

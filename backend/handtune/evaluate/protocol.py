@@ -1,0 +1,209 @@
+"""Evaluation protocols (DESIGN.md, "Split" and "Optimisation"; George et al., sec. 2.9).
+
+``paper``: train on the training half, optimise and score on the test half — the paper's
+protocol; optimising on the scored trials makes its OKF figure optimistic.
+``nested``: split the training trials again (per movement), train on the inner half, optimise
+on the other inner half, refit on all training trials with the parameters found and score on
+the untouched test half — the honest figure.
+
+KF = the filter state bounded to [-1, 1], unmodified; MKF = the defaults (t = 0.2, g = 1,
+directions no training trial cues disabled, g = 0); OKF = the optimised parameters.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..decoder import Decoder, default_parameters
+from ..session import Session
+from .metrics import HOLD_WINDOW, Scores
+from .optimize import (
+    GAIN_BOUNDS,
+    THRESHOLD_BOUNDS,
+    XATOL,
+    OptimizationResult,
+    Progress,
+    optimize_parameters,
+)
+from .scoring import TrialScorer
+from .split import split_trials
+
+PROTOCOLS = ("paper", "nested")
+
+
+def _summary(scores: Scores) -> dict[str, Any]:
+    return {
+        "intended_rmse": scores.intended_rmse,
+        "unintended_rmse": scores.unintended_rmse,
+        "hold_s": scores.hold_s,
+    }
+
+
+def _downsample(values: np.ndarray, step: int) -> list[list[float]]:
+    """(T, D) -> per DOF lists, every ``step``-th sample, rounded to 4 decimals (traces)."""
+    return np.round(values[::step].T, 4).tolist()
+
+
+def evaluate_decoder(
+    decoder: Decoder,
+    session: Session,
+    trials: np.ndarray | None = None,
+    thresholds: np.ndarray | None = None,
+    gains: np.ndarray | None = None,
+    *,
+    window: float = HOLD_WINDOW,
+    traces: bool = True,
+    max_points: int = 1000,
+) -> dict[str, Any]:
+    """KF, MKF and current-parameter metrics of a trained decoder on ``trials`` of its raw
+    session (None: the trials it did not train on), with downsampled output-vs-cue traces.
+
+    Args:
+        thresholds, gains: (D, 2) parameters to score as ``"current"``; None: the decoder's.
+        traces: include ``"traces"``: the aligned cue, KF and current output per DOF, every
+            ``ceil(T / max_points)``-th sample, times in seconds and the scored windows.
+
+    Returns:
+        A JSON-safe dict (None where a mean is over an empty set).
+    """
+    thresholds = decoder.thresholds_ if thresholds is None else np.asarray(thresholds, float)
+    gains = decoder.gains_ if gains is None else np.asarray(gains, float)
+    scorer = TrialScorer(decoder, session, trials, window=window)
+    kf = scorer.kf_output()
+    default_t, default_g = default_parameters(decoder.cued_)
+    current = scorer.output(thresholds, gains)
+    result: dict[str, Any] = {
+        "trials": scorer.trials.tolist(),
+        "dof_names": list(session.dof_names),
+        "kf": scorer.scores(kf).to_dict(),
+        "mkf": scorer.scores(scorer.output(default_t, default_g)).to_dict(),
+        "current": {
+            **scorer.scores(current).to_dict(),
+            "thresholds": thresholds.tolist(),
+            "gains": gains.tolist(),
+        },
+    }
+    if traces:
+        step = max(1, -(-len(kf) // max(int(max_points), 1)))
+        rate = scorer.aligned.rate_hz
+        result["traces"] = {
+            "t_s": np.round(np.arange(0, len(kf), step) / rate, 4).tolist(),
+            "cue": _downsample(scorer.aligned.kinematics, step),
+            "kf": _downsample(kf, step),
+            "current": _downsample(current, step),
+            "trial_windows_s": (scorer.bounds / rate).round(4).tolist(),
+        }
+    return result
+
+
+def _transfer(
+    result: OptimizationResult, inner: Decoder, outer: Decoder
+) -> tuple[np.ndarray, np.ndarray]:
+    """Parameters tuned on the inner decoder for the refitted one: a direction the inner
+    training trials did not cue but the outer ones do gets the MKF defaults; one the outer
+    trials do not cue stays disabled."""
+    thresholds, gains = default_parameters(outer.cued_)
+    tuned = inner.cued_ & outer.cued_
+    thresholds[tuned] = result.thresholds[tuned]
+    gains[tuned] = result.gains[tuned]
+    return thresholds, gains
+
+
+def evaluate_session(
+    session: Session,
+    *,
+    seed: int = 0,
+    channels: int = 48,
+    protocol: str = "paper",
+    intended_weight: float = 1.0,
+    unintended_weight: float = 1.0,
+    uniform: bool = False,
+    threshold_bounds: tuple[float, float] = THRESHOLD_BOUNDS,
+    gain_bounds: tuple[float, float] = GAIN_BOUNDS,
+    xatol: float = XATOL,
+    window: float = HOLD_WINDOW,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Split, train, optimise and score one session: the ``handtune evaluate --json`` object.
+
+    Returns:
+        ``{"lag_samples", "selected_channels", "split": {"train", "test"}, "protocol",
+        "kf", "mkf", "okf", "timing_s": {"train", "optimize"}, ...}`` where each filter has
+        ``intended_rmse``, ``unintended_rmse`` (None when the scored trials have no such
+        pair) and ``hold_s``; ``mkf`` and ``okf`` also ``thresholds`` and ``gains`` (per DOF
+        [pos, neg]); ``okf`` also ``objective`` and ``per_dof``. JSON-safe, no NaN.
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+    train, test = split_trials(session, seed)
+    if len(train) == 0:
+        raise ValueError("split: no movement has 2 or more trials, so nothing to train on")
+    options: dict[str, Any] = {
+        "mode": "uniform" if uniform else "per_dof",
+        "intended_weight": intended_weight,
+        "unintended_weight": unintended_weight,
+        "threshold_bounds": threshold_bounds,
+        "gain_bounds": gain_bounds,
+        "xatol": xatol,
+        "progress": progress,
+    }
+    started = time.perf_counter()
+    decoder = Decoder(channels=channels).fit(session, train)
+    train_s = time.perf_counter() - started
+    extra: dict[str, Any] = {}
+    started = time.perf_counter()
+    if protocol == "paper":
+        scorer = TrialScorer(decoder, session, test, window=window)
+        result = optimize_parameters(scorer, **options)
+        thresholds, gains = result.thresholds, result.gains
+    else:
+        inner_train, inner_test = split_trials(session, seed, trials=train)
+        if len(inner_train) == 0 or len(inner_test) == 0:
+            raise ValueError(
+                "nested protocol: no movement has 2 or more training trials to split again"
+            )
+        inner = Decoder(channels=channels).fit(session, inner_train)
+        result = optimize_parameters(
+            TrialScorer(inner, session, inner_test, window=window), **options
+        )
+        thresholds, gains = _transfer(result, inner, decoder)
+        scorer = TrialScorer(decoder, session, test, window=window)
+        extra["inner_split"] = {"train": inner_train.tolist(), "test": inner_test.tolist()}
+    optimize_s = time.perf_counter() - started
+    default_t, default_g = default_parameters(decoder.cued_)
+    okf = scorer.scores(scorer.output(thresholds, gains))
+    kinds = [session.channel_kinds[c] for c in decoder.channels_]
+    return {
+        "lag_samples": int(decoder.lag_),
+        "selected_channels": [int(c) for c in decoder.channels_],
+        "split": {"train": train.tolist(), "test": test.tolist()},
+        "protocol": protocol,
+        "kf": _summary(scorer.scores(scorer.kf_output())),
+        "mkf": {
+            **_summary(scorer.scores(scorer.output(default_t, default_g))),
+            "thresholds": default_t.tolist(),
+            "gains": default_g.tolist(),
+        },
+        "okf": {
+            **_summary(okf),
+            "thresholds": thresholds.tolist(),
+            "gains": gains.tolist(),
+            "objective": intended_weight * (okf.intended_rmse or 0.0)
+            + unintended_weight * (okf.unintended_rmse or 0.0),
+            "per_dof": okf.to_dict()["per_dof"],
+            "mode": result.mode,
+            "n_evaluations": result.n_evaluations,
+        },
+        "timing_s": {"train": train_s, "optimize": optimize_s},
+        "dof_names": list(session.dof_names),
+        "channel_kinds_selected": {k: kinds.count(k) for k in ("neural", "emg")},
+        "intended_weight": float(intended_weight),
+        "unintended_weight": float(unintended_weight),
+        "hold_window": float(window),
+        "rate_hz": float(session.rate_hz),
+        "cued": decoder.cued_.tolist(),
+        **extra,
+    }

@@ -1,0 +1,240 @@
+"""Cached decoding and scoring of one trained decoder on a set of scored trials.
+
+Everything the optimiser evaluates many times is prepared once here: the lag-aligned cue, the
+scored trial windows, the selected baseline-subtracted observations and their Kalman drive
+``K_t z_t``, and the filter state for a given set of gains. Thresholds act on a cached state
+only; a gain moves a state bound (DESIGN.md, "Output modification"), which
+:class:`ColumnRecursion` re-runs for one DOF as a scalar clipped recursion.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from ..decoder import Decoder, modify, state_bounds
+from ..session import Session
+from .metrics import HOLD_WINDOW, Scores, score_output
+
+_STATE_CACHE_SIZE = 8
+
+
+def default_test_trials(decoder: Decoder, session: Session) -> np.ndarray:
+    """The trials the decoder did not train on; all trials when it trained on every one."""
+    test = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
+    return test.astype(np.int64) if len(test) else np.arange(session.n_trials, dtype=np.int64)
+
+
+class TrialScorer:
+    """Decode a session once and score outputs on chosen trials cheaply.
+
+    Args:
+        decoder: a fitted :class:`~handtune.decoder.Decoder`.
+        session: the raw (unaligned) session the decoder belongs to; it is aligned with
+            ``decoder.lag_`` here.
+        trials: trial indices to score; None means :func:`default_test_trials`.
+        window: hold-duration window (±, in output units).
+
+    Attributes: ``aligned`` (the aligned session), ``trials`` (N,), ``bounds`` (N, 2) cue
+    windows, ``intended`` (N, D) bool, ``cue_windows`` (L, D) the cue at the concatenated
+    window samples ``window_index`` (L,), ``window_trial`` (L,) the position in ``trials`` of
+    each window sample.
+    """
+
+    def __init__(
+        self,
+        decoder: Decoder,
+        session: Session,
+        trials: np.ndarray | None = None,
+        *,
+        window: float = HOLD_WINDOW,
+    ):
+        if not hasattr(decoder, "kf_"):
+            raise RuntimeError("Decoder is not fitted: call fit() first")
+        if tuple(decoder.dof_names_) != tuple(session.dof_names):
+            raise ValueError(
+                f"session DOFs {session.dof_names} do not match the decoder's {decoder.dof_names_}"
+            )
+        if session.n_channels != len(decoder.baseline_):
+            raise ValueError(
+                f"session has {session.n_channels} channels, the decoder expects "
+                f"{len(decoder.baseline_)}"
+            )
+        self.decoder = decoder
+        self.window = float(window)
+        self.aligned = session.aligned(decoder.lag_)
+        trials = default_test_trials(decoder, session) if trials is None else trials
+        trials = np.unique(np.asarray(trials, dtype=np.int64))
+        if len(trials) and (trials.min() < 0 or trials.max() >= session.n_trials):
+            raise ValueError(f"trials: expected indices in [0, {session.n_trials})")
+        # Alignment drops only trailing trials whose window moved past the end.
+        self.trials = trials[trials < self.aligned.n_trials]
+        if len(self.trials) == 0:
+            raise ValueError("no trials to score")
+        self.bounds = self.aligned.trial_bounds[self.trials]
+        self.intended = self.aligned.intended()[self.trials]
+        lengths = self.bounds[:, 1] - self.bounds[:, 0]
+        self.window_index = np.concatenate([np.arange(a, b) for a, b in self.bounds])
+        self._starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        self._lengths = lengths.astype(np.float64)
+        self.window_trial = np.repeat(np.arange(len(self.trials)), lengths)
+        self.cue_windows = self.aligned.kinematics[self.window_index]
+        self.observations = decoder.observations(session.features)
+        kf = decoder.kf_
+        z = self.observations
+        head = min(len(kf.gains_), len(z))
+        drive = z @ kf.gains_[-1].T
+        drive[:head] = np.einsum("tdk,tk->td", kf.gains_[:head], z[:head])
+        self._drive = drive
+        self._head = head
+        self._states: dict[bytes, np.ndarray] = {}
+
+    @property
+    def n_dofs(self) -> int:
+        return self.aligned.n_dofs
+
+    # -- decoding ---------------------------------------------------------------------------
+    def state(self, gains: np.ndarray) -> np.ndarray:
+        """(T, D) filter state with the state bounds of ``gains`` (a real, full decode;
+        cached per gains). Read-only."""
+        gains = np.asarray(gains, dtype=np.float64)
+        key = gains.tobytes()
+        if key not in self._states:
+            if len(self._states) >= _STATE_CACHE_SIZE:
+                self._states.pop(next(iter(self._states)))
+            state = self.decoder.kf_.decode(self.observations, *state_bounds(gains))
+            state.flags.writeable = False
+            self._states[key] = state
+        return self._states[key]
+
+    def column_recursion(self, dof: int, reference: np.ndarray) -> ColumnRecursion:
+        """One DOF's state recursion with the other DOFs' states held at ``reference`` (T, D),
+        ready to be re-run for any bounds of that DOF (:class:`ColumnRecursion`).
+
+        Exact when the other DOFs do not respond to this DOF's change (they do, weakly,
+        through the off-diagonal terms of (I - K H) A); with ``reference`` decoded at the same
+        bounds it reproduces ``reference[:, dof]`` to 1e-12.
+        """
+        transitions = self.decoder.kf_.transitions_
+        n_samples, head = len(self._drive), self._head
+        v = self._drive[:, dof].copy()
+        rows = transitions[:head, dof, :].copy()
+        rows[:, dof] = 0.0
+        if head > 1:
+            v[1:head] += np.einsum("tj,tj->t", rows[1:head], reference[: head - 1])
+        row = transitions[-1, dof, :].copy()
+        row[dof] = 0.0
+        if n_samples > head:
+            v[head:] += reference[head - 1 : n_samples - 1] @ row
+        return ColumnRecursion(transitions[:head, dof, dof], float(transitions[-1, dof, dof]), v)
+
+    def column_state(
+        self, dof: int, lower: float, upper: float, reference: np.ndarray
+    ) -> np.ndarray:
+        """(T,) state of one DOF re-run with its own bounds [lower, upper], the other DOFs'
+        states held at ``reference``; see :meth:`column_recursion`."""
+        return self.column_recursion(dof, reference).run(lower, upper)
+
+    # -- scoring ----------------------------------------------------------------------------
+    def rmse(self, windows: np.ndarray) -> np.ndarray:
+        """(N, D) per-trial RMSE of outputs given at the window samples, ``windows`` (L, D)."""
+        err = windows - self.cue_windows
+        sums = np.add.reduceat(err * err, self._starts, axis=0)
+        return np.sqrt(sums / self._lengths[:, None])
+
+    def column_rmse(self, windows: np.ndarray, dof: int) -> np.ndarray:
+        """(N,) per-trial RMSE of one DOF's output given at the window samples (L,)."""
+        err = windows - self.cue_windows[:, dof]
+        return np.sqrt(np.add.reduceat(err * err, self._starts) / self._lengths)
+
+    def column_rmse_from_sums(self, squared_sums: np.ndarray) -> np.ndarray:
+        """(N,) per-trial RMSE from per-trial sums of squared errors (N,)."""
+        return np.sqrt(squared_sums / self._lengths)
+
+    def coefficients(self, intended_weight: float, unintended_weight: float) -> np.ndarray:
+        """(N, D) weights c such that Σ c · RMSE = w_i · intended RMSE + w_u · unintended RMSE.
+
+        c = w_i / (number of intended pairs) on intended pairs, w_u / (number of unintended
+        pairs) on the others; 0 for a kind of pair that does not occur (its mean is absent).
+        Summing c · RMSE over one DOF's column gives that DOF's exact share of the objective.
+        """
+        n_intended = int(self.intended.sum())
+        n_unintended = self.intended.size - n_intended
+        c_i = intended_weight / n_intended if n_intended else 0.0
+        c_u = unintended_weight / n_unintended if n_unintended else 0.0
+        return np.where(self.intended, c_i, c_u)
+
+    def output(self, thresholds: np.ndarray, gains: np.ndarray) -> np.ndarray:
+        """(T, D) modified output, decoded with the bounds of ``gains``."""
+        return modify(self.state(gains), thresholds, gains)
+
+    def kf_output(self) -> np.ndarray:
+        """(T, D) plain Kalman filter output: state bounded to [-1, 1], unmodified."""
+        return np.clip(self.state(np.ones((self.n_dofs, 2))), -1.0, 1.0)
+
+    def scores(self, output: np.ndarray) -> Scores:
+        """All metrics of a (T, D) output on the scored trials."""
+        return score_output(
+            output,
+            self.aligned.kinematics,
+            self.bounds,
+            self.intended,
+            self.aligned.rate_hz,
+            self.window,
+        )
+
+
+class ColumnRecursion:
+    """x_t = clip(a_t x_{t-1} + v_t, lower, upper) from x_{-1} = 0, for any bounds.
+
+    a_t = ``a_head[t]`` for the filter's first (gain-converging) steps, then ``a``. The
+    unclipped solution u is computed once (``scipy.signal.lfilter``); :meth:`run` starts from
+    it and steps in plain Python floats only where the bounds bite: from a sample where u
+    leaves the bounds until the clipped state has rejoined u to within ``SYNC``, after which
+    the two recursions coincide again. A bound that bites rarely costs almost nothing; a
+    plain per-sample loop would cost ~0.1 µs a sample on every call.
+    """
+
+    SYNC = 1e-13  # |x - u| below which x is taken to have rejoined the unclipped solution
+
+    def __init__(self, a_head: np.ndarray, a: float, v: np.ndarray):
+        self._a_head = [float(x) for x in a_head]
+        self._a = float(a)
+        self._v = v.tolist()
+        head = len(self._a_head)
+        u = np.empty(len(v))
+        x = 0.0
+        for t in range(min(head, len(v))):
+            x = self._a_head[t] * x + self._v[t]
+            u[t] = x
+        if len(v) > head:
+            u[head:] = lfilter([1.0], [1.0, -self._a], v[head:], zi=[self._a * x])[0]
+        self.unclipped = u
+        self._u = u.tolist()
+
+    def run(self, lower: float, upper: float) -> np.ndarray:
+        """(T,) clipped states for bounds [lower, upper]."""
+        lower, upper = float(lower), float(upper)
+        u = self.unclipped
+        out = u.copy()
+        outside = np.flatnonzero((u > upper) | (u < lower))
+        a_head, a, v, ul = self._a_head, self._a, self._v, self._u
+        head, n, sync = len(a_head), len(v), self.SYNC
+        k = 0
+        while k < len(outside):
+            t = start = int(outside[k])
+            x = ul[t - 1] if t > 0 else 0.0  # until here x has followed u
+            values = []
+            while t < n:
+                x = (a_head[t] if t < head else a) * x + v[t]
+                if x > upper:
+                    x = upper
+                elif x < lower:
+                    x = lower
+                values.append(x)
+                t += 1
+                if -sync < x - ul[t - 1] < sync:
+                    break
+            out[start:t] = values
+            k = int(np.searchsorted(outside, t))
+        return out
