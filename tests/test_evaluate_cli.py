@@ -198,13 +198,22 @@ def test_evaluate_decoder_for_the_api(never_cued_file):
     decoder = Decoder(channels=10).fit(session, train)
     result = evaluate_decoder(decoder, session, max_points=200)
     assert result["trials"] == test.tolist()  # default: the trials it did not train on
-    assert set(result) == {"trials", "dof_names", "kf", "mkf", "current", "traces"}
+    assert set(result) == {
+        "trials", "movements", "intended", "dof_names", "kf", "mkf", "current", "traces"
+    }
+    assert len(result["movements"]) == len(test)
+    assert np.asarray(result["intended"]).shape == (len(test), 3)
+    per_trial = np.asarray(result["kf"]["trial_rmse"], dtype=float)
+    assert per_trial.shape == (len(test), 3)
+    intended = np.asarray(result["intended"])
+    assert np.mean(per_trial[intended]) == pytest.approx(result["kf"]["intended_rmse"], abs=1e-5)
     assert result["mkf"] == {
         k: v for k, v in result["current"].items() if k not in ("thresholds", "gains")
     }  # fresh decoder = defaults
     traces = result["traces"]
     assert len(traces["t_s"]) <= 200 and len(traces["cue"]) == 3
     assert all(len(trace) == len(traces["t_s"]) for trace in traces["current"])
+    assert np.asarray(traces["mkf"]).shape == np.asarray(traces["kf"]).shape
     assert len(traces["trial_windows_s"]) == len(test)
     assert no_nan(result)
     json.dumps(result, allow_nan=False)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..decoder import Decoder, default_parameters
 from ..session import Session
-from .metrics import HOLD_WINDOW, Scores
+from .metrics import HOLD_WINDOW, Scores, trial_rmse
 from .optimize import (
     GAIN_BOUNDS,
     THRESHOLD_BOUNDS,
@@ -63,7 +63,7 @@ def evaluate_decoder(
 
     Args:
         thresholds, gains: (D, 2) parameters to score as ``"current"``; None: the decoder's.
-        traces: include ``"traces"``: the aligned cue, KF and current output per DOF, every
+        traces: include ``"traces"``: the aligned cue, KF, MKF and current output per DOF, every
             ``ceil(T / max_points)``-th sample, times in seconds and the scored windows.
 
     Returns:
@@ -74,29 +74,40 @@ def evaluate_decoder(
     scorer = TrialScorer(decoder, session, trials, window=window)
     kf = scorer.kf_output()
     default_t, default_g = default_parameters(decoder.cued_)
+    mkf = scorer.output(default_t, default_g)
     current = scorer.output(thresholds, gains)
+    kinematics = scorer.aligned.kinematics
+
+    def metrics(output: np.ndarray) -> dict[str, Any]:
+        per_trial = trial_rmse(output, kinematics, scorer.bounds)
+        return {**scorer.scores(output).to_dict(), "trial_rmse": _rounded(per_trial)}
+
+    movements = scorer.aligned.movements()
     result: dict[str, Any] = {
         "trials": scorer.trials.tolist(),
+        "movements": [movements[i] for i in scorer.trials],
+        "intended": scorer.intended.tolist(),
         "dof_names": list(session.dof_names),
-        "kf": scorer.scores(kf).to_dict(),
-        "mkf": scorer.scores(scorer.output(default_t, default_g)).to_dict(),
-        "current": {
-            **scorer.scores(current).to_dict(),
-            "thresholds": thresholds.tolist(),
-            "gains": gains.tolist(),
-        },
+        "kf": metrics(kf),
+        "mkf": metrics(mkf),
+        "current": {**metrics(current), "thresholds": thresholds.tolist(), "gains": gains.tolist()},
     }
     if traces:
         step = max(1, -(-len(kf) // max(int(max_points), 1)))
         rate = scorer.aligned.rate_hz
         result["traces"] = {
             "t_s": np.round(np.arange(0, len(kf), step) / rate, 4).tolist(),
-            "cue": _downsample(scorer.aligned.kinematics, step),
+            "cue": _downsample(kinematics, step),
             "kf": _downsample(kf, step),
+            "mkf": _downsample(mkf, step),
             "current": _downsample(current, step),
             "trial_windows_s": (scorer.bounds / rate).round(4).tolist(),
         }
     return result
+
+
+def _rounded(values: np.ndarray) -> list[list[float]]:
+    return np.round(values, 6).tolist()
 
 
 def _transfer(
