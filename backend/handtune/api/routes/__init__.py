@@ -1,0 +1,1 @@
+"""One router per resource. ``live`` and ``viewer`` (the live services) are optional."""

@@ -1,0 +1,157 @@
+"""Decoders: train (a job), list, get, delete, export and import the portable JSON."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import JSONResponse
+
+from ...decoder import Decoder
+from ...session import CHANNEL_KINDS, DOF_NAMES
+from ...store import ParamsError, from_arrays, params_from_dicts
+from .. import work
+from ..deps import ActorDep, JobsDep, StoreDep
+from ..errors import ApiError
+from ..schemas import DecoderOut, Job, TrainRequest
+
+router = APIRouter(tags=["decoders"])
+
+IMPORT_MAX_BYTES = 64 * 1024**2  # a 720-channel decoder with every channel kept is ~15 MB
+
+
+@router.post("/api/sessions/{session_id}/decoders", status_code=202, response_model=Job)
+def train_decoder(session_id: str, body: TrainRequest, store: StoreDep, jobs: JobsDep,
+                  actor: ActorDep) -> JSONResponse:
+    """Train a decoder on the session (a job). The split is the seeded per-movement half
+    split; the job's result is ``{"decoder": "<id>"}``."""
+    path = str(store.session_path(session_id))
+    job = store.create_job("train", session_id, body.model_dump())
+
+    def on_done(value: dict[str, Any]) -> None:
+        params = params_from_dicts(1, value["params"], value["info"]["dof_names"])
+        store.add_decoder(None, value["info"], session_id=session_id, params=params,
+                          actor=actor.name, source=actor.source, job_id=job["id"],
+                          document=value["document"])
+
+    jobs.submit(job["id"], work.train, path, body.channels, body.seed, body.protocol,
+                on_done=on_done)
+    return JSONResponse(job, status_code=202)
+
+
+@router.get("/api/decoders", response_model=list[DecoderOut])
+def list_decoders(
+    store: StoreDep,
+    session: Annotated[str | None, Query(max_length=64, description="only this session's")] = None,
+) -> list[dict]:
+    return store.list_decoders(session)
+
+
+@router.get("/api/decoders/{decoder_id}", response_model=DecoderOut)
+def get_decoder(decoder_id: str, store: StoreDep) -> dict:
+    """Lag, selected channels by kind, the train/test split and the training timings."""
+    return store.get_decoder(decoder_id)
+
+
+@router.delete("/api/decoders/{decoder_id}", status_code=204)
+def delete_decoder(decoder_id: str, store: StoreDep) -> Response:
+    """Delete a decoder and its parameter versions (its audit rows stay)."""
+    store.delete_decoder(decoder_id)
+    return Response(status_code=204)
+
+
+@router.get("/api/decoders/{decoder_id}/export")
+def export_decoder(decoder_id: str, store: StoreDep) -> JSONResponse:
+    """The portable decoder JSON (``Decoder.from_json`` reads it) with the current thresholds
+    and gains (a disabled DOF's gains are 0), plus ``params`` (modes and switches), for
+    ``POST /api/decoders/import``."""
+    info = store.get_decoder(decoder_id)
+    params = store.params(decoder_id)
+    thresholds, gains, _, _ = params.arrays()
+    document = json.loads(store.decoder_path(decoder_id).read_text())
+    document.update(
+        thresholds=thresholds.tolist(), gains=gains.tolist(), params=params.to_dict(),
+        session=info["session"], exported_from=decoder_id,
+    )
+    return JSONResponse(document, headers={
+        "Content-Disposition": f'attachment; filename="{decoder_id}.json"'})
+
+
+def _validate_import(data: Any) -> tuple[Decoder, Any]:
+    try:
+        decoder = Decoder.from_dict(data)
+    except ValueError as exc:
+        raise ApiError(422, str(exc)) from None
+    names = tuple(decoder.dof_names_)
+    unknown = [n for n in names if n not in DOF_NAMES]
+    if unknown or len(set(names)) != len(names) or not names:
+        raise ApiError(422, f"decoder: dof_names {list(names)} must be distinct names from "
+                            f"{list(DOF_NAMES)}")
+    kinds = [k for k in decoder.channel_kinds_ if k not in CHANNEL_KINDS]
+    if kinds:
+        raise ApiError(422, f"decoder: channel_kinds: unknown kind {kinds[0]!r}")
+    if decoder.cued_.shape != (len(names), 2):
+        raise ApiError(422, f"decoder: cued: expected shape ({len(names)}, 2)")
+    if len(decoder.channels_) == 0 or decoder.channels_.min() < 0:
+        raise ApiError(422, "decoder: selected_channels must be non-negative and not empty")
+    for key, value in (("baseline", decoder.baseline_), ("kalman", decoder.kf_.gains_)):
+        if not np.all(np.isfinite(value)):
+            raise ApiError(422, f"decoder: {key}: non-finite values")
+    try:
+        given = data.get("params")
+        if isinstance(given, dict) and "dofs" in given:
+            params = params_from_dicts(1, given["dofs"], names)
+        else:
+            params = from_arrays(1, names, decoder.thresholds_, decoder.gains_)
+    except ParamsError as exc:
+        raise ApiError(422, f"decoder: params: {exc}") from None
+    return decoder, params
+
+
+@router.post("/api/decoders/import", status_code=201, response_model=DecoderOut,
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/json": {"schema": {"type": "object", "description": (
+                     "a decoder document from GET /api/decoders/{id}/export")}}}}})
+async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> dict:
+    """Store a portable decoder JSON (validated; 422 names what is wrong). It is linked to
+    its session when that session is in this store and fits."""
+    import anyio
+
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > IMPORT_MAX_BYTES:
+        raise ApiError(413, f"content-length: {declared} bytes, more than {IMPORT_MAX_BYTES}")
+    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if content_type not in ("application/json", ""):
+        raise ApiError(415, f"content-type: expected application/json, got {content_type}")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > IMPORT_MAX_BYTES:
+            raise ApiError(413, f"body: more than {IMPORT_MAX_BYTES} bytes")
+        chunks.append(chunk)
+    try:
+        data = json.loads(b"".join(chunks))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ApiError(422, f"body: not valid JSON ({exc})") from None
+    decoder, params = await anyio.to_thread.run_sync(_validate_import, data)
+    session_id = data.get("session") if isinstance(data.get("session"), str) else None
+    test = None
+    if session_id is not None:
+        try:
+            session = store.get_session(session_id)
+            if session["n_channels"] != len(decoder.baseline_) or tuple(
+                session["dof_names"]) != tuple(decoder.dof_names_):
+                session_id = None
+            else:
+                test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)
+        except LookupError:
+            session_id = None
+    info = work.decoder_info(decoder, seed=None, protocol="paper", test=test, origin="imported")
+
+    def add() -> dict:
+        return store.add_decoder(decoder, info, session_id=session_id, params=params,
+                                 actor=actor.name, source=actor.source)
+
+    return await anyio.to_thread.run_sync(add)

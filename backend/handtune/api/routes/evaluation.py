@@ -1,0 +1,147 @@
+"""Offline tuning of a decoder: optimisation and frontier jobs, and its evaluation."""
+
+from __future__ import annotations
+
+import collections
+import threading
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import JSONResponse
+
+from ...decoder import default_parameters
+from ...store import Store, with_arrays
+from .. import work
+from ..deps import ActorDep, JobsDep, StoreDep
+from ..errors import ApiError
+from ..schemas import FrontierRequest, Job, OptimizeRequest
+
+router = APIRouter(tags=["evaluation"])
+
+EVALUATION_CACHE = 8
+
+
+def _inputs(store: Store, decoder_id: str) -> tuple[dict, str, str]:
+    info = store.get_decoder(decoder_id)
+    if info["session"] is None:
+        raise ApiError(409, f"decoder {decoder_id!r} has no session in this store (imported); "
+                            "evaluation and optimisation need the session it was trained on")
+    return info, str(store.session_path(info["session"])), str(store.decoder_path(decoder_id))
+
+
+@router.post("/api/decoders/{decoder_id}/optimize", status_code=202, response_model=Job)
+def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: JobsDep,
+             actor: ActorDep) -> JSONResponse:
+    """Optimise thresholds and gains (a job). The result holds ``thresholds``, ``gains``,
+    ``dofs`` (the parameter set it would make), ``before`` and ``after`` metrics; with
+    ``apply`` it becomes a new parameter version at once (audit source ``optimiser``),
+    otherwise apply it with ``POST .../params/apply {"job": id}``."""
+    info, session_path, decoder_path = _inputs(store, decoder_id)
+    protocol = body.protocol or info.get("protocol") or "paper"
+    current = store.params(decoder_id)
+    thresholds, gains, _, _ = current.arrays()
+    request = {**body.model_dump(), "protocol": protocol}
+    job = store.create_job("optimize", decoder_id, request)
+    seed = info.get("seed") or 0
+
+    def on_done(value: dict[str, Any]) -> None:
+        proposed = with_arrays(store.params(decoder_id), value["thresholds"], value["gains"])
+        value["dofs"] = [d.to_dict() for d in proposed.dofs]
+        value["applied_version"] = None
+        if body.apply:
+            new, _ = store.update_params(
+                decoder_id, lambda cur: with_arrays(cur, value["thresholds"], value["gains"]),
+                actor=actor.name, source="optimiser",
+                reason=body.reason or f"apply optimize job {job['id']} ({body.mode}, {protocol})",
+            )
+            value["applied_version"] = new.version
+        store.finish_job(job["id"], value)
+
+    jobs.submit(job["id"], work.optimize, session_path, decoder_path, body.mode, protocol,
+                int(seed), body.intended_weight, body.unintended_weight, thresholds.tolist(),
+                gains.tolist(), on_done=on_done)
+    return JSONResponse(job, status_code=202)
+
+
+@router.post("/api/decoders/{decoder_id}/frontier", status_code=202, response_model=Job)
+def frontier(decoder_id: str, body: FrontierRequest, store: StoreDep,
+             jobs: JobsDep) -> JSONResponse:
+    """The intended / unintended trade-off (a job): per-DOF optimisation for each intended
+    weight. Result: ``{"kf", "mkf", "points": [{"intended_weight", "intended_rmse",
+    "unintended_rmse", "hold_s", "thresholds", "gains", "dominated", "beats_kf"}...]}``.
+    Apply a point with ``POST .../params/apply {"job": id, "point": i}``."""
+    _, session_path, decoder_path = _inputs(store, decoder_id)
+    job = store.create_job("frontier", decoder_id, body.model_dump())
+    jobs.submit(job["id"], work.frontier, session_path, decoder_path, list(body.weights),
+                body.unintended_weight)
+    return JSONResponse(job, status_code=202)
+
+
+class _Cache:
+    """The last few evaluations, keyed by decoder, parameters and size."""
+
+    def __init__(self, size: int):
+        self.size, self.items = size, collections.OrderedDict()
+        self.lock = threading.Lock()
+
+    def get(self, key: Any) -> Any:
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        return None
+
+    def put(self, key: Any, value: Any) -> None:
+        with self.lock:
+            self.items[key] = value
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+
+
+def _cache(request: Request) -> _Cache:
+    state = request.app.state
+    if not hasattr(state, "evaluation_cache"):
+        state.evaluation_cache = _Cache(EVALUATION_CACHE)
+    return state.evaluation_cache
+
+
+@router.get("/api/decoders/{decoder_id}/evaluation")
+async def evaluation(
+    decoder_id: str,
+    request: Request,
+    store: StoreDep,
+    jobs: JobsDep,
+    params: Annotated[Literal["current", "default", "optimal"], Query(
+        description="which parameters to score as 'current'")] = "current",
+    max_points: Annotated[int, Query(ge=10, le=20000)] = 1000,
+) -> JSONResponse:
+    """KF, MKF and the chosen parameters' metrics on the decoder's test trials, with
+    downsampled output-vs-cue traces per DOF (``handtune.evaluate.evaluate_decoder``).
+    ``optimal`` is the latest finished optimisation job's result (409 when there is none)."""
+    _, session_path, decoder_path = _inputs(store, decoder_id)
+    version = None
+    if params == "current":
+        current = store.params(decoder_id)
+        thresholds, gains, _, _ = current.arrays()
+        version = current.version
+    elif params == "default":
+        thresholds, gains = default_parameters(store.decoder_model(decoder_id).cued_)
+    else:
+        done = store.list_jobs(subject=decoder_id, kind="optimize", state="done", limit=1)
+        if not done:
+            raise ApiError(409, f"decoder {decoder_id!r} has no finished optimisation; run "
+                                f"POST /api/decoders/{decoder_id}/optimize first")
+        thresholds = np.asarray(done[0]["result"]["thresholds"], dtype=float)
+        gains = np.asarray(done[0]["result"]["gains"], dtype=float)
+    key = (decoder_id, thresholds.tobytes(), gains.tobytes(), max_points)
+    cache = _cache(request)
+    result = cache.get(key)
+    if result is None:
+        try:
+            result = await jobs.call(work.evaluate, session_path, decoder_path,
+                                     thresholds.tolist(), gains.tolist(), max_points)
+        except ValueError as exc:
+            raise ApiError(409, f"decoder {decoder_id!r}: cannot evaluate: {exc}") from None
+        cache.put(key, result)
+    return JSONResponse({**result, "params": params, "version": version})

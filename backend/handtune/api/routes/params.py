@@ -1,0 +1,130 @@
+"""Versioned per-DOF parameters: get, replace (If-Match), patch one DOF, history, revert,
+apply an optimiser result. Every change is a new version with one audit row per leaf."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Header
+from fastapi.responses import JSONResponse
+
+from ...store import ParamSet, params_from_dicts, patched, with_arrays
+from ..deps import ActorDep, StoreDep
+from ..errors import ApiError
+from ..schemas import ApplyResult, DofPatch, HistoryEntry, Params, ParamsPut, Revert
+
+router = APIRouter(tags=["params"])
+# get/put/patch are ``async``: a parameter change is one short SQLite transaction (~0.3 ms),
+# cheaper run on the event loop than handed to the thread pool and back; they are the
+# latency-critical calls of a slider being dragged.
+
+IfMatch = Annotated[str | None, Header(description="the version the change is based on")]
+
+
+def _answer(params: ParamSet, status: int = 200) -> JSONResponse:
+    return JSONResponse(params.to_dict(), status_code=status,
+                        headers={"ETag": f'"{params.version}"'})
+
+
+def parse_if_match(value: str | None) -> int | None:
+    """``3``, ``"3"`` or ``W/"3"`` -> 3; None when absent."""
+    if value is None:
+        return None
+    text = value.strip()
+    text = text.removeprefix("W/")
+    text = text.strip('"')
+    if not text.isdigit():
+        raise ApiError(412, f"header If-Match: {value!r} is not a parameter version")
+    return int(text)
+
+
+@router.get("/api/decoders/{decoder_id}/params", response_model=Params)
+async def get_params(decoder_id: str, store: StoreDep) -> JSONResponse:
+    """The current version; its number is also the ``ETag``."""
+    return _answer(store.params(decoder_id))
+
+
+@router.put("/api/decoders/{decoder_id}/params", response_model=Params,
+            responses={412: {"description": "stale If-Match"},
+                       428: {"description": "If-Match missing"}})
+async def put_params(decoder_id: str, body: ParamsPut, store: StoreDep, actor: ActorDep,
+               if_match: IfMatch = None) -> JSONResponse:
+    """Replace the whole set (every DOF once). Needs ``If-Match: <version>``: 412 when another
+    change came first, 428 without it."""
+    expected = parse_if_match(if_match)
+    if expected is None:
+        raise ApiError(428, "header If-Match: required (send the version you read, e.g. "
+                            "If-Match: 3) so that a concurrent change is not overwritten")
+    dofs = [d.model_dump() for d in body.dofs]
+
+    def change(current: ParamSet) -> ParamSet:
+        return params_from_dicts(current.version, dofs, current.names)
+
+    new, _ = store.update_params(decoder_id, change, expected_version=expected,
+                                 actor=actor.name, source=actor.source, reason=body.reason)
+    return _answer(new)
+
+
+@router.patch("/api/decoders/{decoder_id}/params/{dof}", response_model=Params,
+              responses={412: {"description": "stale If-Match"}})
+async def patch_dof(decoder_id: str, dof: str, body: DofPatch, store: StoreDep, actor: ActorDep,
+              if_match: IfMatch = None) -> JSONResponse:
+    """Change some of one DOF's values, e.g. ``{"threshold": {"pos": 0.3}}``. ``If-Match`` is
+    optional here (each PATCH is applied to the current version atomically). A PATCH that
+    changes nothing makes no new version."""
+    changes = body.changes()
+
+    def change(current: ParamSet) -> ParamSet:
+        return patched(current, dof, changes, current.version)
+
+    new, _ = store.update_params(decoder_id, change, expected_version=parse_if_match(if_match),
+                                 actor=actor.name, source=actor.source, reason=body.reason)
+    return _answer(new)
+
+
+@router.get("/api/decoders/{decoder_id}/params/history", response_model=list[HistoryEntry])
+def params_history(decoder_id: str, store: StoreDep) -> list[dict]:
+    """Every version, oldest first: who, when, why, what changed, and the whole set."""
+    return store.history(decoder_id)
+
+
+@router.post("/api/decoders/{decoder_id}/params/revert", response_model=Params)
+def revert_params(decoder_id: str, body: Revert, store: StoreDep,
+                  actor: ActorDep) -> JSONResponse:
+    """A new version equal to an earlier one (history is never rewritten)."""
+    old = store.params(decoder_id, body.version)
+    new, _ = store.update_params(
+        decoder_id, lambda current: old, actor=actor.name, source=actor.source,
+        reason=body.reason or f"revert to version {body.version}",
+    )
+    return _answer(new)
+
+
+@router.post("/api/decoders/{decoder_id}/params/apply", response_model=Params)
+def apply_result(decoder_id: str, body: ApplyResult, store: StoreDep,
+                 actor: ActorDep) -> JSONResponse:
+    """Apply a finished optimisation job's thresholds and gains, or frontier point ``point``
+    of a frontier job, as a new version (audit source ``optimiser``)."""
+    job = store.get_job(body.job)
+    if job["subject"] != decoder_id or job["kind"] not in ("optimize", "frontier"):
+        raise ApiError(409, f"job {body.job!r} is not an optimisation or frontier job of "
+                            f"decoder {decoder_id!r}")
+    if job["state"] != "done":
+        raise ApiError(409, f"job {body.job!r} is {job['state']}, not done")
+    result = job["result"]
+    if job["kind"] == "frontier":
+        points = result["points"]
+        if body.point is None or body.point >= len(points):
+            raise ApiError(422, f"point: expected an index in [0, {len(points)}) of job "
+                                f"{body.job!r}'s frontier")
+        chosen = points[body.point]
+        label = f"frontier job {body.job} point {body.point} (intended weight " \
+                f"{chosen['intended_weight']})"
+    else:
+        chosen = result
+        label = f"optimize job {body.job} ({result['mode']}, {result['protocol']})"
+    new, _ = store.update_params(
+        decoder_id, lambda current: with_arrays(current, chosen["thresholds"], chosen["gains"]),
+        actor=actor.name, source="optimiser", reason=body.reason or f"apply {label}",
+    )
+    return _answer(new)

@@ -1,0 +1,223 @@
+"""Training sessions: upload (streamed), simulate, list, get, delete, traces for plots."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import zipfile
+from pathlib import Path
+from typing import Annotated, Literal
+
+import anyio
+import numpy as np
+from fastapi import APIRouter, Query, Request, Response
+
+from ...session import Session, load_session
+from ...store import session_summary
+from .. import work
+from ..deps import JobsDep, SettingsDep, StoreDep
+from ..errors import ApiError
+from ..schemas import SessionOut, SimulateRequest, Traces
+from ..upload import receive_upload
+
+router = APIRouter(tags=["sessions"])
+
+UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "properties": {"file": {"type": "string", "format": "binary",
+                                            "description": (
+                        "a format-1 session (.npz), a raw session (.npz), a .mat")}},
+                    "required": ["file"],
+                }
+            }
+        },
+    }
+}
+MAX_TRACE_CHANNELS = 16
+
+
+FORMATS = ("auto", "session", "raw", "mat", "ninapro")
+Format = Literal["auto", "session", "raw", "mat", "ninapro"]
+
+
+def detect_format(path: Path, filename: str, requested: str) -> list[str]:
+    """The formats to try, in order: ``session`` (format 1), or importer formats
+    (``handtune.importers``). ``auto`` looks at the file: a zip with ``features`` is format 1,
+    one with ``emg`` / ``neural`` / ``spike_times`` a raw session; a MATLAB file is tried as
+    ``mat``, then as ``ninapro``."""
+    if requested != "auto":
+        return [requested]
+    with open(path, "rb") as f:
+        head = f.read(128)
+    if head.startswith(b"PK\x03\x04"):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                keys = {n[:-4] for n in archive.namelist() if n.endswith(".npy")}
+        except zipfile.BadZipFile:
+            return ["session"]  # load_session names the problem
+        if "features" not in keys and keys & {"emg", "neural", "spike_times"}:
+            return ["raw"]
+        return ["session"]
+    suffix = Path(filename).suffix.lower()
+    if suffix == ".npz":
+        return ["session"]
+    if suffix == ".mat" or head.startswith((b"MATLAB", b"\x89HDF")):
+        return ["mat", "ninapro"]
+    raise ApiError(415, f"file: {filename!r} is neither a format-1 .npz session nor a file the "
+                        f"importers read (.mat, raw .npz); pass ?format= one of {FORMATS[1:]}")
+
+
+def validate_session_file(path: Path, max_bytes: int) -> Session:
+    return load_session(path, max_bytes=max_bytes)
+
+
+@router.post("/api/sessions", status_code=201, response_model=SessionOut,
+             openapi_extra=UPLOAD_BODY,
+             responses={413: {"description": "too large"}, 415: {"description": "not multipart"}})
+async def upload_session(
+    request: Request, store: StoreDep, settings: SettingsDep, jobs: JobsDep,
+    format: Annotated[Format, Query(description=(
+        "file format; auto: by content (format-1 .npz, raw .npz, .mat, NinaPro .mat)"))] = "auto",
+) -> dict:
+    """Upload a session as multipart form field ``file``; it is streamed to disk, validated
+    (or imported) and stored. 422 names what is wrong; nothing is stored then."""
+    dest = store.tmp_path(".upload")
+    out = store.tmp_path(".npz")
+    named: Path | None = None
+    try:
+        upload = await receive_upload(request, dest, max_bytes=settings.upload_max_bytes)
+        # Under its own (sanitised) name, so that validation messages name the user's file.
+        named = store.tmp_path("") / upload.filename
+        named.parent.mkdir()
+        os.replace(upload.path, named)
+        upload = dataclasses.replace(upload, path=named)
+        formats = detect_format(upload.path, upload.filename, format)
+        if formats == ["session"]:
+            session = await anyio.to_thread.run_sync(
+                validate_session_file, upload.path, settings.upload_max_bytes
+            )
+            summary, path = session_summary(session), upload.path
+        else:  # importers (feature extraction can be heavy): in the worker pool
+            session = None
+            summary = await jobs.call(work.run_job, None, work.import_session,
+                                      (str(upload.path), formats, str(out)))
+            path = out
+
+        def add() -> dict:
+            return store.add_session(path, summary, original_name=upload.filename,
+                                     source="upload", session=session)
+
+        return await anyio.to_thread.run_sync(add)
+    finally:
+        dest.unlink(missing_ok=True)
+        out.unlink(missing_ok=True)
+        if named is not None:
+            named.unlink(missing_ok=True)
+            named.parent.rmdir()
+
+
+@router.post("/api/sessions/simulate", status_code=201, response_model=SessionOut)
+async def simulate_session(body: SimulateRequest, store: StoreDep, jobs: JobsDep) -> dict:
+    """Simulate a participant's session (``handtune.simulate``) and store it."""
+    from ...simulate import PRESETS
+
+    if body.preset not in PRESETS:
+        raise ApiError(422, f"preset: unknown {body.preset!r} (expected one of {sorted(PRESETS)})")
+    out = store.tmp_path(".npz")
+    try:
+        summary = await jobs.call(work.run_job, None, work.simulate,
+                                  (str(out), body.preset, body.seed, body.trials, body.hold_s))
+
+        def add() -> dict:
+            return store.add_session(out, summary, original_name=None, source="simulate")
+
+        return await anyio.to_thread.run_sync(add)
+    finally:
+        out.unlink(missing_ok=True)
+
+
+@router.get("/api/sessions", response_model=list[SessionOut])
+def list_sessions(store: StoreDep) -> list[dict]:
+    return store.list_sessions()
+
+
+@router.get("/api/sessions/{session_id}", response_model=SessionOut)
+def get_session(session_id: str, store: StoreDep) -> dict:
+    return store.get_session(session_id)
+
+
+@router.delete("/api/sessions/{session_id}", status_code=204)
+def delete_session(session_id: str, store: StoreDep) -> Response:
+    """Delete a session and the decoders trained on it (their audit rows stay)."""
+    store.delete_session(session_id)
+    return Response(status_code=204)
+
+
+def _channel_list(text: str | None, n_channels: int) -> list[int]:
+    if not text:
+        return []
+    try:
+        channels = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise ApiError(422, f"query channels: expected comma-separated integers, got {text!r}")
+    if len(channels) > MAX_TRACE_CHANNELS:
+        raise ApiError(422, f"query channels: at most {MAX_TRACE_CHANNELS}, got {len(channels)}")
+    bad = [c for c in channels if not 0 <= c < n_channels]
+    if bad:
+        raise ApiError(422, f"query channels: {bad[0]} is outside [0, {n_channels})")
+    return list(dict.fromkeys(channels))
+
+
+@router.get("/api/sessions/{session_id}/traces", response_model=Traces)
+def session_traces(
+    session_id: str,
+    store: StoreDep,
+    start: Annotated[int, Query(ge=0, description="first sample")] = 0,
+    stop: Annotated[int | None, Query(ge=1, description="end sample (exclusive)")] = None,
+    max_points: Annotated[int, Query(ge=2, le=20000)] = 2000,
+    channels: Annotated[str | None, Query(max_length=200, description=(
+        "comma-separated feature columns to include, at most 16"))] = None,
+) -> dict:
+    """Downsampled cue (every DOF) and features for plots: every ``step``-th sample of
+    [start, stop), ``step = ceil((stop - start) / max_points)``. Features are the mean over
+    the channels of each kind (``"neural (mean)"``, ``"emg (mean)"``) plus the requested
+    ``channels`` (keyed by channel name, else ``"channel <i>"``). Read from the file's memory
+    map: only the shown rows are touched."""
+    arrays = store.session_arrays(session_id)
+    features, kinematics = arrays["features"], arrays["kinematics"]
+    n = features.shape[0]
+    stop = n if stop is None else min(stop, n)
+    if start >= stop:
+        raise ApiError(422, f"query start: {start} must be below stop {stop} (the session has "
+                            f"{n} samples)")
+    chosen = _channel_list(channels, features.shape[1])
+    step = max(1, math.ceil((stop - start) / max_points))
+    index = np.arange(start, stop, step)
+    rows = np.asarray(features[index], dtype=np.float64)  # (P, C), only these rows are read
+    cue = np.asarray(kinematics[index], dtype=np.float64)
+    kinds = np.asarray(arrays["channel_kinds"])
+    out_features: dict[str, list[float]] = {}
+    for kind in ("neural", "emg"):
+        mask = kinds == kind
+        if mask.any():
+            out_features[f"{kind} (mean)"] = np.round(rows[:, mask].mean(axis=1), 4).tolist()
+    names = arrays["channel_names"]
+    for c in chosen:
+        label = names[c] if names is not None else f"channel {c}"
+        out_features[label] = np.round(rows[:, c], 4).tolist()
+    bounds = arrays["trial_bounds"]
+    inside = bounds[(bounds[:, 1] > start) & (bounds[:, 0] < stop)]
+    rate = float(arrays["rate_hz"])
+    return {
+        "start": start, "stop": stop, "step": step, "rate_hz": rate,
+        "t_s": np.round(index / rate, 4).tolist(),
+        "cue": {name: np.round(cue[:, d], 4).tolist() for d, name in enumerate(arrays["dof_names"])},
+        "features": out_features,
+        "trials": inside.tolist(),
+    }

@@ -1,0 +1,248 @@
+"""Request and response bodies (pydantic, at the edge only; the store works on plain values
+and :class:`~handtune.store.ParamSet`)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..store import GAIN_MAX, THRESHOLD_MAX
+
+Threshold = Annotated[float, Field(ge=0.0, lt=THRESHOLD_MAX, allow_inf_nan=False,
+                                   description=f"in [0, {THRESHOLD_MAX})")]
+Gain = Annotated[float, Field(ge=0.0, le=GAIN_MAX, allow_inf_nan=False,
+                              description=f"in [0, {GAIN_MAX}]")]
+Reason = Annotated[str | None, Field(max_length=500, description="why, for the audit log")]
+
+
+class Strict(BaseModel):
+    """Request bodies: unknown fields and type coercion (``"5"`` for 5) are refused."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+# -- parameters ---------------------------------------------------------------------------
+class ThresholdPair(Strict):
+    pos: Threshold
+    neg: Threshold
+
+
+class GainPair(Strict):
+    pos: Gain
+    neg: Gain
+
+
+class DofParams(Strict):
+    name: str = Field(max_length=64)
+    threshold: ThresholdPair
+    gain: GainPair
+    mode: Literal["position", "velocity"] = "position"
+    enabled: bool = True
+
+
+class Params(BaseModel):
+    version: int
+    dofs: list[DofParams]
+
+
+class ParamsPut(Strict):
+    dofs: list[DofParams] = Field(max_length=32)
+    reason: Reason = None
+
+
+class ThresholdPatch(Strict):
+    pos: Threshold | None = None
+    neg: Threshold | None = None
+
+
+class GainPatch(Strict):
+    pos: Gain | None = None
+    neg: Gain | None = None
+
+
+class DofPatch(Strict):
+    """A partial update of one DOF, e.g. ``{"threshold": {"pos": 0.3}}``."""
+
+    threshold: ThresholdPatch | None = None
+    gain: GainPatch | None = None
+    mode: Literal["position", "velocity"] | None = None
+    enabled: bool | None = None
+    reason: Reason = None
+
+    def changes(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key in ("threshold", "gain"):
+            pair = getattr(self, key)
+            if pair is not None:
+                values = pair.model_dump(exclude_none=True)
+                if values:
+                    out[key] = values
+        for key in ("mode", "enabled"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
+
+
+class Revert(Strict):
+    version: int = Field(ge=1)
+    reason: Reason = None
+
+
+class ApplyResult(Strict):
+    """Apply an optimisation result, or one frontier point, as a new parameter version."""
+
+    job: str = Field(max_length=64)
+    point: int | None = Field(None, ge=0, description="frontier jobs: the point's index")
+    reason: Reason = None
+
+
+class Change(BaseModel):
+    path: str
+    old: Any
+    new: Any
+
+
+class HistoryEntry(BaseModel):
+    version: int
+    created: str
+    actor: str
+    source: str
+    reason: str | None
+    changes: list[Change]
+    dofs: list[DofParams]
+
+
+# -- sessions -----------------------------------------------------------------------------
+class ChannelCounts(BaseModel):
+    neural: int
+    emg: int
+
+
+class SessionOut(BaseModel):
+    id: str
+    created: str
+    participant: str | None
+    date: str | None
+    channels: ChannelCounts
+    n_channels: int
+    n_samples: int
+    n_trials: int
+    dof_names: list[str]
+    movements: list[str]
+    rate_hz: float
+    duration_s: float
+    file: str | None = Field(description="the uploaded file's name (sanitised); None if simulated")
+    source: Literal["upload", "simulate", "demo"]
+    size_bytes: int
+    meta: dict[str, Any]
+
+
+class SimulateRequest(Strict):
+    preset: str = Field("amputee-emg", max_length=64)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    # At most ~240 MB of features (720 channels): the standard 4 x 5 s is ~75 MB.
+    trials: int = Field(4, ge=1, le=8, description="trials per movement")
+    hold_s: float = Field(5.0, gt=0.0, le=10.0, allow_inf_nan=False)
+
+
+class Traces(BaseModel):
+    start: int
+    stop: int
+    step: int
+    rate_hz: float
+    t_s: list[float]
+    cue: dict[str, list[float]]
+    features: dict[str, list[float]]
+    trials: list[list[int]] = Field(description="[start, stop) of trial windows in the range")
+
+
+# -- decoders -----------------------------------------------------------------------------
+class TrainRequest(Strict):
+    channels: int = Field(48, ge=1, le=1024)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    protocol: Literal["paper", "nested"] = "paper"
+
+
+class Split(BaseModel):
+    train: list[int]
+    test: list[int] | None
+
+
+class DecoderOut(BaseModel):
+    id: str
+    session: str | None
+    created: str
+    channels: int
+    lag_samples: int
+    lag_ms: float
+    rate_hz: float
+    dof_names: list[str]
+    n_inputs: int
+    selected: ChannelCounts
+    selected_channels: list[int]
+    split: Split
+    seed: int | None
+    protocol: str
+    timings_s: dict[str, float]
+    origin: Literal["trained", "imported"]
+    params_version: int | None
+
+
+class OptimizeRequest(Strict):
+    mode: Literal["per_dof", "uniform"] = "per_dof"
+    protocol: Literal["paper", "nested"] | None = Field(
+        None, description="default: the decoder's protocol")
+    intended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+    unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+    apply: bool = Field(False, description="apply the result as a new parameter version")
+    reason: Reason = None
+
+
+class FrontierRequest(Strict):
+    weights: list[Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)]] = Field(
+        default_factory=lambda: [0.5, 1.0, 1.5, 2.0, 3.0, 4.0], min_length=1, max_length=16)
+    unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+
+
+# -- jobs and audit -----------------------------------------------------------------------
+class Job(BaseModel):
+    id: str
+    kind: str
+    state: Literal["queued", "running", "done", "failed"]
+    progress: float
+    message: str
+    result: Any
+    subject: str | None
+    request: dict[str, Any]
+    created: str
+    updated: str
+
+
+class AuditRow(BaseModel):
+    id: int
+    time: str
+    actor: str
+    source: str
+    decoder: str
+    version: int | None
+    path: str
+    old: Any
+    new: Any
+    reason: str | None
+    prev_hash: str
+    hash: str
+
+
+class AuditCheck(BaseModel):
+    ok: bool
+    rows: int
+    first_bad: int | None
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+    sessions: int
+    decoders: int
+    jobs_running: int

@@ -1,0 +1,89 @@
+"""Running the app with uvicorn: in the foreground (``handtune serve``) or in a background
+thread on a free port (tests, benchmarks)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import re
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import uvicorn
+from fastapi import FastAPI
+
+from .app import create_app
+from .settings import Settings
+
+
+class RedactTokens(logging.Filter):
+    """Keeps ``?token=...`` out of the access log."""
+
+    _pattern = re.compile(r"token=[^&\s\"']+")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.args:
+            record.args = tuple(
+                self._pattern.sub("token=<redacted>", a) if isinstance(a, str) else a
+                for a in record.args
+            )
+        return True
+
+
+def redact_access_log() -> None:
+    logging.getLogger("uvicorn.access").addFilter(RedactTokens())
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def page_url(settings: Settings) -> str:
+    """The dashboard address with the token, Jupyter style."""
+    host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
+    return f"http://{host}:{settings.port}/?token={settings.token}"
+
+
+@dataclass(frozen=True)
+class Running:
+    url: str  # http://127.0.0.1:<port>, no trailing slash
+    token: str
+    app: FastAPI
+    server: uvicorn.Server
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+
+@contextlib.contextmanager
+def serve_in_thread(settings: Settings, *, startup_timeout_s: float = 30.0,
+                    log_level: str = "warning") -> Iterator[Running]:
+    """Start the app (lifespan included) in a thread on ``settings.host:settings.port`` (port 0:
+    a free one) and stop it on exit."""
+    port = settings.port or free_port(settings.host)
+    settings = Settings(**{**settings.__dict__, "port": port})
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=settings.host, port=port, log_level=log_level,
+                            lifespan="on", access_log=False)
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + startup_timeout_s
+    while not server.started:
+        if not thread.is_alive():
+            raise RuntimeError("the server did not start (see its log)")
+        if time.monotonic() > deadline:
+            server.should_exit = True
+            raise RuntimeError(f"the server did not start within {startup_timeout_s} s")
+        time.sleep(0.01)
+    try:
+        yield Running(f"http://{settings.host}:{port}", app.state.settings.token, app, server)
+    finally:
+        server.should_exit = True
+        thread.join(30)

@@ -1,0 +1,261 @@
+"""Per-DOF decoder parameters as the clinician sees them: one frozen value per version.
+
+A parameter set is, per DOF, a [positive, negative] threshold and gain, a control mode and an
+enable switch (DESIGN.md, "Output modification" and "Control"). The filter and ``modify`` see
+it as two (D, 2) arrays; a disabled DOF has gains 0 there (:func:`handtune.decoder.effective_gains`).
+Every leaf has a dotted path, e.g. ``"thumb_flex.threshold.pos"``, used in the audit log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..decoder import Decoder, default_parameters, effective_gains
+
+THRESHOLD_MAX = 0.95  # exclusive: (x - t)/(1 - t) needs t < 1; beyond 0.95 nothing ever moves
+GAIN_MAX = 10.0
+MODES = ("position", "velocity")
+DIRECTIONS = ("pos", "neg")
+
+
+class ParamsError(ValueError):
+    """An invalid parameter value; ``path`` names the field (e.g. ``dofs[2].gain.neg``)."""
+
+    def __init__(self, path: str, message: str):
+        super().__init__(f"{path}: {message}")
+        self.path = path
+
+
+@dataclasses.dataclass(frozen=True)
+class Pair:
+    """A [positive, negative] direction pair."""
+
+    pos: float
+    neg: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"pos": self.pos, "neg": self.neg}
+
+
+@dataclasses.dataclass(frozen=True)
+class DofParams:
+    name: str
+    threshold: Pair
+    gain: Pair
+    mode: str = "position"
+    enabled: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "threshold": self.threshold.to_dict(),
+            "gain": self.gain.to_dict(),
+            "mode": self.mode,
+            "enabled": self.enabled,
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSet:
+    """One version of a decoder's parameters, DOFs in the decoder's order."""
+
+    version: int
+    dofs: tuple[DofParams, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self.dofs)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"version": self.version, "dofs": [d.to_dict() for d in self.dofs]}
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+        """(thresholds (D, 2), effective gains (D, 2), enabled (D,), modes (D,)): the arrays
+        ``modify``, ``state_bounds`` and the live control use; disabled DOFs have gains 0."""
+        thresholds = np.array([[d.threshold.pos, d.threshold.neg] for d in self.dofs])
+        gains = np.array([[d.gain.pos, d.gain.neg] for d in self.dofs])
+        enabled = np.array([d.enabled for d in self.dofs], dtype=bool)
+        return thresholds, effective_gains(gains, enabled), enabled, tuple(d.mode for d in self.dofs)
+
+    def leaves(self) -> dict[str, Any]:
+        """Every leaf by dotted path: ``{"thumb_flex.threshold.pos": 0.2, ...}``."""
+        out: dict[str, Any] = {}
+        for d in self.dofs:
+            for field in ("threshold", "gain"):
+                pair = getattr(d, field)
+                for direction in DIRECTIONS:
+                    out[f"{d.name}.{field}.{direction}"] = getattr(pair, direction)
+            out[f"{d.name}.mode"] = d.mode
+            out[f"{d.name}.enabled"] = d.enabled
+        return out
+
+
+def diff(old: ParamSet, new: ParamSet) -> list[tuple[str, Any, Any]]:
+    """(path, old, new) for every leaf that differs, in DOF order (same DOFs assumed)."""
+    changed = [
+        (ParamSet(0, (a,)).leaves(), ParamSet(0, (b,)).leaves())
+        for a, b in zip(old.dofs, new.dofs, strict=True)
+        if a != b
+    ]
+    return [
+        (path, before.get(path), value)
+        for before, after in changed
+        for path, value in after.items()
+        if before.get(path) != value
+    ]
+
+
+# -- construction and validation -------------------------------------------------------------
+def _number(path: str, value: Any, upper: float, upper_inclusive: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParamsError(path, f"expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParamsError(path, f"must be finite, got {value}")
+    if value < 0:
+        raise ParamsError(path, f"must be >= 0, got {value}")
+    if value > upper or (value == upper and not upper_inclusive):
+        raise ParamsError(path, f"must be {'<=' if upper_inclusive else '<'} {upper}, got {value}")
+    return value
+
+
+def _pair(path: str, value: Any, upper: float, upper_inclusive: bool) -> Pair:
+    if not isinstance(value, Mapping):
+        raise ParamsError(path, "expected an object {pos, neg}")
+    extra = sorted(set(value) - set(DIRECTIONS))
+    if extra:
+        raise ParamsError(f"{path}.{extra[0]}", "unknown field (expected pos and neg)")
+    for direction in DIRECTIONS:
+        if direction not in value:
+            raise ParamsError(f"{path}.{direction}", "missing")
+    return Pair(
+        *(_number(f"{path}.{d}", value[d], upper, upper_inclusive) for d in DIRECTIONS)
+    )
+
+
+def dof_from_dict(path: str, value: Any) -> DofParams:
+    """Validate one DOF's JSON object (thresholds in [0, 0.95), gains in [0, 10], finite)."""
+    if not isinstance(value, Mapping):
+        raise ParamsError(path, "expected an object")
+    allowed = {"name", "threshold", "gain", "mode", "enabled"}
+    extra = sorted(set(value) - allowed)
+    if extra:
+        raise ParamsError(f"{path}.{extra[0]}", "unknown field")
+    for key in ("name", "threshold", "gain"):
+        if key not in value:
+            raise ParamsError(f"{path}.{key}", "missing")
+    mode = value.get("mode", "position")
+    if mode not in MODES:
+        raise ParamsError(f"{path}.mode", f"expected 'position' or 'velocity', got {mode!r}")
+    enabled = value.get("enabled", True)
+    if not isinstance(enabled, bool):
+        raise ParamsError(f"{path}.enabled", f"expected true or false, got {enabled!r}")
+    if not isinstance(value["name"], str):
+        raise ParamsError(f"{path}.name", "expected a string")
+    return DofParams(
+        name=value["name"],
+        threshold=_pair(f"{path}.threshold", value["threshold"], THRESHOLD_MAX, False),
+        gain=_pair(f"{path}.gain", value["gain"], GAIN_MAX, True),
+        mode=mode,
+        enabled=enabled,
+    )
+
+
+def params_from_dicts(version: int, dofs: Sequence[Any], dof_names: Sequence[str]) -> ParamSet:
+    """A whole set from JSON objects: every DOF of ``dof_names`` exactly once, any order;
+    the result is in ``dof_names`` order."""
+    if isinstance(dofs, (str, bytes)) or not isinstance(dofs, Sequence):
+        raise ParamsError("dofs", "expected an array")
+    by_name: dict[str, DofParams] = {}
+    for i, item in enumerate(dofs):
+        dof = dof_from_dict(f"dofs[{i}]", item)
+        if dof.name not in dof_names:
+            raise ParamsError(
+                f"dofs[{i}].name", f"unknown DOF {dof.name!r} (this decoder has {list(dof_names)})"
+            )
+        if dof.name in by_name:
+            raise ParamsError(f"dofs[{i}].name", f"DOF {dof.name!r} is given twice")
+        by_name[dof.name] = dof
+    missing = [n for n in dof_names if n not in by_name]
+    if missing:
+        raise ParamsError("dofs", f"missing DOF {missing[0]!r} (every DOF must be given)")
+    return ParamSet(version, tuple(by_name[n] for n in dof_names))
+
+
+def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int) -> ParamSet:
+    """``current`` with a partial update of one DOF, e.g. ``{"threshold": {"pos": 0.3}}``."""
+    names = current.names
+    if dof not in names:
+        raise ParamsError("dof", f"unknown DOF {dof!r} (this decoder has {list(names)})")
+    index = names.index(dof)
+    merged = current.dofs[index].to_dict()
+    extra = sorted(set(patch) - {"threshold", "gain", "mode", "enabled"})
+    if extra:
+        raise ParamsError(extra[0], "unknown field")
+    for key, value in patch.items():
+        if key in ("threshold", "gain"):
+            if not isinstance(value, Mapping):
+                raise ParamsError(key, "expected an object {pos?, neg?}")
+            unknown = sorted(set(value) - set(DIRECTIONS))
+            if unknown:
+                raise ParamsError(f"{key}.{unknown[0]}", "unknown field (expected pos or neg)")
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    try:
+        new = dof_from_dict("", merged)
+    except ParamsError as exc:  # name the field as the patch body has it
+        path = exc.path.lstrip(".")
+        raise ParamsError(path, str(exc).split(": ", 1)[1]) from None
+    dofs = list(current.dofs)
+    dofs[index] = new
+    return ParamSet(version, tuple(dofs))
+
+
+def from_arrays(
+    version: int,
+    dof_names: Sequence[str],
+    thresholds: np.ndarray,
+    gains: np.ndarray,
+    enabled: Sequence[bool] | None = None,
+    modes: Sequence[str] | None = None,
+) -> ParamSet:
+    """A set from (D, 2) arrays (an optimiser result, a decoder file), validated."""
+    thresholds = np.asarray(thresholds, dtype=np.float64)
+    gains = np.asarray(gains, dtype=np.float64)
+    d = len(dof_names)
+    if thresholds.shape != (d, 2) or gains.shape != (d, 2):
+        raise ParamsError("thresholds", f"expected shape ({d}, 2) for thresholds and gains")
+    dofs = [
+        {
+            "name": name,
+            "threshold": {"pos": float(thresholds[i, 0]), "neg": float(thresholds[i, 1])},
+            "gain": {"pos": float(gains[i, 0]), "neg": float(gains[i, 1])},
+            "mode": "position" if modes is None else modes[i],
+            "enabled": True if enabled is None else bool(enabled[i]),
+        }
+        for i, name in enumerate(dof_names)
+    ]
+    return params_from_dicts(version, dofs, dof_names)
+
+
+def with_arrays(current: ParamSet, thresholds: np.ndarray, gains: np.ndarray) -> ParamSet:
+    """``current`` with new (D, 2) thresholds and gains; modes and enable switches kept."""
+    return from_arrays(
+        current.version, current.names, thresholds, gains,
+        enabled=[d.enabled for d in current.dofs], modes=[d.mode for d in current.dofs],
+    )
+
+
+def defaults_for(decoder: Decoder) -> ParamSet:
+    """Version 1: the MKF defaults after training (t = 0.2, g = 1 on every cued direction,
+    g = 0 on the others); a DOF that no training trial cues in either direction starts
+    disabled."""
+    thresholds, gains = default_parameters(decoder.cued_)
+    enabled = np.asarray(decoder.cued_, dtype=bool).any(axis=1)
+    return from_arrays(1, decoder.dof_names_, thresholds, gains, enabled=enabled)

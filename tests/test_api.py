@@ -1,0 +1,431 @@
+"""handtune.api against a real uvicorn server on a free port: the whole flow, access, jobs,
+concurrency, restart."""
+
+from __future__ import annotations
+
+import io
+import itertools
+import json
+import os
+import stat
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from handtune.api import Settings
+from handtune.api.server import serve_in_thread
+from handtune.simulate import simulate_session
+
+
+@pytest.fixture(scope="module")
+def session_bytes(tmp_path_factory) -> bytes:
+    path = tmp_path_factory.mktemp("sim") / "s.npz"
+    simulate_session("amputee-emg", seed=2, trials=2, hold_s=1.0).save(path)
+    return path.read_bytes()
+
+
+def _settings(data_dir, **kwargs) -> Settings:
+    base = {"data_dir": data_dir, "port": 0, "job_executor": "thread", "live": False,
+            "frontend_dir": None}
+    return Settings(**{**base, **kwargs})
+
+
+def wait_job(client: httpx.Client, job_id: str, timeout: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = client.get(f"/api/jobs/{job_id}").json()
+        if job["state"] in ("done", "failed"):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} did not finish: {job}")
+
+
+def upload(client: httpx.Client, data: bytes, name: str = "s.npz") -> httpx.Response:
+    return client.post("/api/sessions", files={"file": (name, io.BytesIO(data),
+                                                        "application/octet-stream")})
+
+
+def train(client: httpx.Client, session_id: str, **body) -> dict:
+    r = client.post(f"/api/sessions/{session_id}/decoders", json=body)
+    assert r.status_code == 202, r.text
+    job = wait_job(client, r.json()["id"])
+    assert job["state"] == "done", job
+    return client.get(f"/api/decoders/{job['result']['decoder']}").json()
+
+
+@pytest.fixture()
+def server(tmp_path):
+    with serve_in_thread(_settings(tmp_path / "data")) as running, \
+            httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as client:
+        yield running, client
+
+
+def test_whole_flow(server, session_bytes):
+    running, c = server
+    r = upload(c, session_bytes, "../../participant 7.npz")
+    assert r.status_code == 201, r.text
+    s = r.json()
+    assert s["file"] == "participant 7.npz" and s["source"] == "upload"
+    assert s["channels"] == {"neural": 192, "emg": 528} and s["n_trials"] == 26
+    assert c.get("/api/sessions").json() == [s]
+    assert c.get(f"/api/sessions/{s['id']}").json() == s
+
+    traces = c.get(f"/api/sessions/{s['id']}/traces",
+                   params={"start": 100, "stop": 700, "max_points": 100, "channels": "0,200"})
+    assert traces.status_code == 200
+    t = traces.json()
+    assert t["step"] == 6 and len(t["t_s"]) == 100 and t["t_s"][0] == pytest.approx(100 / 30, abs=1e-4)
+    assert set(t["cue"]) == set(s["dof_names"])
+    assert set(t["features"]) == {"neural (mean)", "emg (mean)", "neural0", "emg8"}
+
+    d = train(c, s["id"], channels=24, seed=3)
+    assert d["session"] == s["id"] and d["channels"] == 24 and d["seed"] == 3
+    assert d["selected"]["neural"] + d["selected"]["emg"] == len(d["selected_channels"]) == 24
+    assert sorted(d["split"]["train"] + d["split"]["test"]) == list(range(26))
+    assert d["lag_samples"] >= 0 and d["timings_s"]["total"] > 0 and d["params_version"] == 1
+    assert c.get("/api/decoders", params={"session": s["id"]}).json() == [d]
+
+    base = f"/api/decoders/{d['id']}/params"
+    p1 = c.get(base)
+    assert p1.headers["etag"] == '"1"' and p1.json()["version"] == 1
+    assert [x["name"] for x in p1.json()["dofs"]] == s["dof_names"]
+
+    page = {"X-Handtune-Source": "page", "X-Handtune-Actor": "clinician A"}
+    r = c.patch(f"{base}/thumb_flex", json={"threshold": {"pos": 0.31}, "reason": "drift"},
+                headers=page)
+    assert r.status_code == 200 and r.json()["version"] == 2
+    assert r.json()["dofs"][0]["threshold"] == {"pos": 0.31, "neg": 0.2}
+
+    dofs = r.json()["dofs"]
+    dofs[3]["gain"]["neg"] = 2.5
+    dofs[4]["mode"] = "velocity"
+    r = c.put(base, json={"dofs": dofs}, headers={"If-Match": '"2"'})
+    assert r.status_code == 200 and r.json()["version"] == 3
+    assert c.put(base, json={"dofs": dofs}, headers={"If-Match": "2"}).status_code == 412
+
+    r = c.post(f"{base}/revert", json={"version": 1})
+    assert r.status_code == 200 and r.json()["version"] == 4
+    assert r.json()["dofs"] == p1.json()["dofs"]
+    history = c.get(f"{base}/history").json()
+    assert [h["version"] for h in history] == [1, 2, 3, 4]
+    assert history[1]["actor"] == "clinician A" and history[1]["source"] == "page"
+    assert {ch["path"] for ch in history[2]["changes"]} == {"middle_flex.gain.neg",
+                                                            "wrist_flex.mode"}
+
+    # Optimise, look at it, apply it.
+    r = c.post(f"/api/decoders/{d['id']}/optimize", json={"mode": "per_dof"})
+    assert r.status_code == 202 and r.json()["state"] == "queued"
+    job = wait_job(c, r.json()["id"])
+    assert job["state"] == "done", job
+    result = job["result"]
+    assert result["applied_version"] is None and len(result["dofs"]) == 6
+    objective = lambda m: m["intended_rmse"] + m["unintended_rmse"]
+    assert objective(result["after"]) <= objective(result["before"]["mkf"]) + 1e-9
+    r = c.post(f"{base}/apply", json={"job": job["id"]})
+    assert r.status_code == 200 and r.json()["version"] == 5
+    np.testing.assert_allclose([[x["threshold"]["pos"], x["threshold"]["neg"]]
+                                for x in r.json()["dofs"]], result["thresholds"])
+
+    ev = c.get(f"/api/decoders/{d['id']}/evaluation", params={"max_points": 200})
+    assert ev.status_code == 200, ev.text
+    e = ev.json()
+    assert e["params"] == "current" and e["version"] == 5
+    assert e["trials"] == d["split"]["test"]
+    assert e["current"]["intended_rmse"] == pytest.approx(result["after"]["intended_rmse"])
+    assert len(e["traces"]["cue"]) == 6 and len(e["traces"]["t_s"]) <= 200
+    optimal = c.get(f"/api/decoders/{d['id']}/evaluation", params={"params": "optimal"}).json()
+    assert optimal["current"]["thresholds"] == result["thresholds"]
+    default = c.get(f"/api/decoders/{d['id']}/evaluation", params={"params": "default"}).json()
+    assert default["current"]["intended_rmse"] == pytest.approx(default["mkf"]["intended_rmse"])
+
+    # Frontier, apply a point.
+    r = c.post(f"/api/decoders/{d['id']}/frontier", json={"weights": [1.0, 3.0]})
+    job = wait_job(c, r.json()["id"])
+    assert job["state"] == "done", job
+    points = job["result"]["points"]
+    assert [p["intended_weight"] for p in points] == [1.0, 3.0]
+    assert points[1]["intended_rmse"] <= points[0]["intended_rmse"] + 1e-3
+    r = c.post(f"{base}/apply", json={"job": job["id"], "point": 1})
+    assert r.status_code == 200 and r.json()["version"] == 6
+
+    audit = c.get("/api/audit", params={"decoder": d["id"]}).json()
+    assert {row["source"] for row in audit} == {"page", "api", "optimiser"}
+    assert audit[0]["path"] == "thumb_flex.threshold.pos" and audit[0]["reason"] == "drift"
+    assert c.get("/api/audit", params={"since": audit[-1]["time"]}).json()[-1] == audit[-1]
+    assert c.get("/api/audit/verify").json()["ok"] is True
+
+    # Export and import round trip: same filter, same parameters.
+    exported = c.get(f"/api/decoders/{d['id']}/export")
+    assert exported.status_code == 200
+    doc = exported.json()
+    assert doc["params"]["version"] == 6 and doc["session"] == s["id"]
+    r = c.post("/api/decoders/import", content=json.dumps(doc),
+               headers={"Content-Type": "application/json"})
+    assert r.status_code == 201, r.text
+    imported = r.json()
+    assert imported["origin"] == "imported" and imported["session"] == s["id"]
+    assert imported["selected_channels"] == d["selected_channels"]
+    assert c.get(f"/api/decoders/{imported['id']}/params").json()["dofs"] == doc["params"]["dofs"]
+
+    assert c.delete(f"/api/decoders/{imported['id']}").status_code == 204
+    assert c.get(f"/api/decoders/{imported['id']}").status_code == 404
+    assert c.delete(f"/api/sessions/{s['id']}").status_code == 204
+    assert c.get("/api/decoders").json() == [] and c.get("/api/sessions").json() == []
+    data = running.app.state.settings.data_dir
+    assert list((data / "session_files").iterdir()) == []
+    assert list((data / "decoder_files").iterdir()) == []
+    assert len(c.get("/api/audit").json()) == len(audit)  # the audit log stays
+
+
+def test_access_token_header_query_cookie(tmp_path):
+    frontend = tmp_path / "frontend"
+    frontend.mkdir()
+    (frontend / "index.html").write_text("<!doctype html><title>handtune</title>")
+    with serve_in_thread(_settings(tmp_path / "data", frontend_dir=frontend)) as running:
+        token_file = tmp_path / "data" / "token"
+        assert token_file.read_text().strip() == running.token
+        assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+        with httpx.Client(base_url=running.url) as c:
+            assert c.get("/api/health").json()["status"] == "ok"
+            r = c.get("/api/sessions")
+            assert r.status_code == 401 and r.json()["error"] == "unauthorized"
+            assert "no token" in r.json()["detail"]
+            r = c.get("/api/sessions", headers={"Authorization": "Bearer nope"})
+            assert r.status_code == 401 and "wrong token" in r.json()["detail"]
+            assert c.get("/").status_code == 200  # the page loads; its API calls need the cookie
+            plotly = c.get("/vendor/plotly.min.js", params={"path": "/etc/passwd"})
+            assert plotly.status_code == 200 and b"plotly.js" in plotly.content[:100]
+            assert c.get("/openapi.json").status_code == 200
+            r = c.get("/", params={"token": running.token})
+            assert r.status_code == 303 and r.headers["location"] == "/"
+            cookie = r.headers["set-cookie"]
+            assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+            assert c.cookies.get("handtune_token") == running.token
+            assert c.get("/api/sessions").status_code == 200  # now through the cookie
+        with httpx.Client(base_url=running.url) as c:
+            assert c.get("/api/sessions", params={"token": running.token}).status_code == 200
+            assert c.cookies.get("handtune_token") == running.token
+    # The same data directory keeps its token.
+    with serve_in_thread(_settings(tmp_path / "data")) as again:
+        assert again.token == running.token
+
+
+def test_concurrent_patches_make_gapless_versions(server, session_bytes):
+    running, c = server
+    s = upload(c, session_bytes).json()
+    d = train(c, s["id"], channels=8)
+    base = f"{running.url}/api/decoders/{d['id']}/params"
+    values = [round(0.002 * (i + 1), 3) for i in range(100)]
+    errors: list[str] = []
+    barrier = threading.Barrier(20)
+
+    def client(chunk: list[float]) -> None:
+        with httpx.Client(headers=running.headers, timeout=60) as mine:
+            barrier.wait()
+            for value in chunk:
+                dof = ("thumb_flex", "index_flex")[values.index(value) % 2]
+                r = mine.patch(f"{base}/{dof}", json={"threshold": {"neg": value}})
+                if r.status_code != 200:
+                    errors.append(r.text)
+
+    threads = [threading.Thread(target=client, args=(values[i::20],)) for i in range(20)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    history = c.get(f"/api/decoders/{d['id']}/params/history").json()
+    assert [h["version"] for h in history] == list(range(1, 102))  # v1 = defaults
+    audit = c.get("/api/audit", params={"decoder": d["id"]}).json()
+    assert len(audit) == 100 and [a["version"] for a in audit] == list(range(2, 102))
+    for dof in ("thumb_flex", "index_flex"):
+        rows = [a for a in audit if a["path"] == f"{dof}.threshold.neg"]
+        assert rows[0]["old"] == 0.2
+        assert all(a["new"] == b["old"] for a, b in itertools.pairwise(rows))  # no lost update
+    final = {x["name"]: x["threshold"]["neg"] for x in c.get(base).json()["dofs"]}
+    assert final["thumb_flex"] == [a for a in audit if a["path"].startswith("thumb")][-1]["new"]
+    assert c.get("/api/audit/verify").json() == {"ok": True, "rows": 100, "first_bad": None}
+
+
+def test_restart_sees_everything(tmp_path, session_bytes):
+    data = tmp_path / "data"
+    with serve_in_thread(_settings(data)) as first:
+        with httpx.Client(base_url=first.url, headers=first.headers, timeout=60) as c:
+            s = upload(c, session_bytes).json()
+            d = train(c, s["id"], channels=8)
+            c.patch(f"/api/decoders/{d['id']}/params/wrist_pron", json={"enabled": False})
+            before = {path: c.get(path).json() for path in (
+                "/api/sessions", "/api/decoders", f"/api/decoders/{d['id']}/params",
+                f"/api/decoders/{d['id']}/params/history", "/api/audit", "/api/jobs",
+                f"/api/sessions/{s['id']}/traces")}
+            exported = c.get(f"/api/decoders/{d['id']}/export").json()
+    with serve_in_thread(_settings(data)) as second:
+        assert second.token == first.token
+        with httpx.Client(base_url=second.url, headers=second.headers, timeout=60) as c:
+            after = {path: c.get(path).json() for path in before}
+            assert after == before
+            assert c.get(f"/api/decoders/{d['id']}/export").json() == exported
+
+
+def test_job_events_stream_until_done(server, session_bytes):
+    _, c = server
+    s = upload(c, session_bytes).json()
+    job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8}).json()
+    events = []
+    with c.stream("GET", f"/api/jobs/{job['id']}/events") as r:
+        assert r.headers["content-type"].startswith("text/event-stream")
+        for line in r.iter_lines():
+            if line.startswith("event: "):
+                events.append(line[7:])
+            elif line.startswith("data: "):
+                last = json.loads(line[6:])
+    assert events[-1] == "done" and set(events[:-1]) <= {"progress"}
+    assert last["state"] == "done" and "decoder" in last["result"]
+
+
+def test_training_failure_stores_nothing(server, session_bytes, monkeypatch):
+    running, c = server
+    s = upload(c, session_bytes).json()
+    from handtune.api import work
+
+    def explode(*args, **kwargs):
+        raise RuntimeError("killed mid-way")
+
+    monkeypatch.setattr(work.Decoder, "to_json", explode)  # dies after fitting, before returning
+    r = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8})
+    job = wait_job(c, r.json()["id"])
+    assert job["state"] == "failed" and "killed mid-way" in job["message"]
+    monkeypatch.undo()
+
+    store = running.app.state.store
+    monkeypatch.setattr(store, "_insert_version", explode)  # dies after the file was written
+    job = wait_job(c, c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8})
+                   .json()["id"])
+    assert job["state"] == "failed" and "killed mid-way" in job["message"]
+    assert c.get("/api/decoders").json() == []
+    assert list((running.app.state.settings.data_dir / "decoder_files").iterdir()) == []
+
+
+def test_killed_worker_process_fails_the_job_only(tmp_path, session_bytes):
+    settings = _settings(tmp_path / "data", job_executor="process", job_workers=1)
+    with serve_in_thread(settings) as running:
+        with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
+            s = upload(c, session_bytes).json()
+            job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 96}).json()
+            deadline = time.monotonic() + 60
+            while c.get(f"/api/jobs/{job['id']}").json()["state"] != "running":
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            for process in running.app.state.jobs.processes():
+                os.kill(process.pid, 9)
+            failed = wait_job(c, job["id"])
+            assert failed["state"] == "failed" and "worker process died" in failed["message"]
+            assert c.get("/api/decoders").json() == []
+            data = running.app.state.settings.data_dir
+            assert list((data / "decoder_files").iterdir()) == []
+            # The pool comes back for the next job.
+            assert train(c, s["id"], channels=8)["session"] == s["id"]
+
+
+def test_demo_first_start(tmp_path, monkeypatch):
+    from handtune.api import work
+
+    monkeypatch.setitem(work.DEMO_SESSION, "trials", 2)  # the same participant, shorter
+    monkeypatch.setitem(work.DEMO_SESSION, "hold_s", 1.0)
+    with serve_in_thread(_settings(tmp_path / "data", demo=True)) as running:
+        with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
+            jobs = c.get("/api/jobs", params={"kind": "demo"}).json()
+            assert len(jobs) == 1
+            job = wait_job(c, jobs[0]["id"])
+            assert job["state"] == "done", job
+            sessions = c.get("/api/sessions").json()
+            assert [x["source"] for x in sessions] == ["demo"]
+            assert sessions[0]["participant"] == "sim-amputee-emg-0"
+            assert c.get(f"/api/decoders/{job['result']['decoder']}").json()["session"] \
+                == sessions[0]["id"]
+    with serve_in_thread(_settings(tmp_path / "data", demo=True)) as running:
+        with httpx.Client(base_url=running.url, headers=running.headers) as c:
+            assert len(c.get("/api/jobs", params={"kind": "demo"}).json()) == 1  # not again
+
+
+def test_upload_through_the_importers(server):
+    """A MATLAB file with format-1 keys and a raw session .npz are imported on upload."""
+    import scipy.io
+
+    from conftest import make_session
+
+    _, c = server
+    session = make_session(n_channels=4, meta={"participant": "P9"})
+    buffer = io.BytesIO()
+    scipy.io.savemat(buffer, {
+        "features": session.features, "kinematics": session.kinematics,
+        "rate_hz": session.rate_hz, "trial_bounds": session.trial_bounds.astype(float),
+        "channel_kinds": np.asarray(session.channel_kinds, dtype=object),
+        "dof_names": np.asarray(session.dof_names, dtype=object),
+        "meta": json.dumps(session.meta),
+    })
+    r = upload(c, buffer.getvalue(), "recording.mat")
+    assert r.status_code == 201, r.text
+    assert r.json()["participant"] == "P9" and r.json()["n_trials"] == session.n_trials
+
+    rng = np.random.default_rng(0)
+    t = np.arange(300) / 100.0
+    raw = {"emg": rng.standard_normal((3000, 3)), "emg_rate_hz": np.asarray(1000.0),
+           "kinematics": np.column_stack([0.5 * np.sin(t), np.zeros_like(t)]),
+           "kinematics_rate_hz": np.asarray(100.0),
+           "trial_bounds_s": np.array([[0.2, 1.0], [1.5, 2.5]]),
+           "dof_names": np.asarray(["index_flex", "wrist_flex"])}
+    buffer = io.BytesIO()
+    np.savez(buffer, **raw)
+    r = upload(c, buffer.getvalue(), "raw.npz")
+    assert r.status_code == 201, r.text
+    assert r.json()["channels"] == {"neural": 0, "emg": 6} and r.json()["n_trials"] == 2
+
+    r = upload(c, b"MATLAB 5.0 MAT-file, but then nothing", "broken.mat")
+    assert r.status_code == 422 and "broken.mat" in r.json()["detail"]
+
+
+def test_shutdown_and_restart_fail_unfinished_jobs(tmp_path, session_bytes, monkeypatch):
+    from handtune.api import work
+
+    release = threading.Event()
+    real_train = work.train
+
+    def slow_train(*args):
+        release.wait(30)
+        return real_train(*args)
+
+    monkeypatch.setattr(work, "train", slow_train)
+    data = tmp_path / "data"
+    try:
+        with serve_in_thread(_settings(data)) as first, \
+                httpx.Client(base_url=first.url, headers=first.headers, timeout=60) as c:
+            s = upload(c, session_bytes).json()
+            job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8}).json()
+            deadline = time.monotonic() + 30
+            while c.get(f"/api/jobs/{job['id']}").json()["state"] != "running":
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+    finally:
+        release.set()
+    with serve_in_thread(_settings(data)) as second, \
+            httpx.Client(base_url=second.url, headers=second.headers) as c:
+        row = c.get(f"/api/jobs/{job['id']}").json()
+        assert row["state"] == "failed" and "interrupted" in row["message"]
+        assert c.get("/api/decoders").json() == []
+
+
+def test_unexpected_error_is_a_json_500(server, monkeypatch):
+    running, c = server
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the disk vanished")
+
+    monkeypatch.setattr(running.app.state.store, "list_sessions", broken)
+    r = c.get("/api/sessions")
+    assert r.status_code == 500
+    assert r.json() == {"error": "internal_error",
+                        "detail": "GET /api/sessions: RuntimeError: the disk vanished"}
