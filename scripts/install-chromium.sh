@@ -23,7 +23,7 @@ if [ "$(id -u)" != "0" ]; then
 fi
 export DEBIAN_FRONTEND=noninteractive
 if $SUDO apt-get update -q >/tmp/install-chromium.log 2>&1 \
-    && $SUDO apt-get install -y -q --no-install-recommends chromium fonts-dejavu-core \
+    && $SUDO apt-get install -y -q chromium fonts-dejavu-core \
         >>/tmp/install-chromium.log 2>&1; then
     echo "install-chromium: installed $(/usr/bin/chromium --version 2>/dev/null)"
 else
