@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         # 3. Optimise thresholds and gains DOF by DOF, then apply the result (an audited change).
         job = checked(client.post(f"/api/decoders/{decoder_id}/optimize", json={"mode": "per_dof"}))
         result = wait_for(client, job)["result"]
-        before, after = result["before"]["kf"], result["after"]["current"]
+        before, after = result["before"]["kf"], result["after"]
         print(f"optimised in {result['timing_s']:.2f} s: unintended RMSE "
               f"{before['unintended_rmse']:.3f} (KF) -> {after['unintended_rmse']:.3f}, intended "
               f"{before['intended_rmse']:.3f} -> {after['intended_rmse']:.3f}")
