@@ -143,7 +143,7 @@ def test_optimize_writes_the_decoder_file(tmp_path, capsys, never_cued_file):
 
 def test_optimize_decoder_trained_on_everything_warns(tmp_path, capsys, never_cued_file):
     path = tmp_path / "decoder.json"
-    assert main(["train", str(never_cued_file), "-o", str(path), "--channels", "10"]) == 0
+    assert main(["train", str(never_cued_file), "-o", str(path), "--channels", "10", "--all-trials"]) == 0
     capsys.readouterr()
     assert main(["optimize", str(never_cued_file), "-d", str(path)]) == 0
     assert "warning" in capsys.readouterr().err

@@ -1,0 +1,57 @@
+"""Live decoding: one real-time loop, source -> decoder -> modify -> control -> sinks
+(DESIGN.md, "Live"), and the hand-matching task.
+
+The loop (:class:`LiveLoop`) ticks at the decoder's rate on a drift-free deadline schedule in
+its own thread; parameters change by swapping an immutable :class:`LiveParams` snapshot, so a
+threshold or gain change shows on the next tick without retraining. Sources
+(:mod:`.sources`): a session replay, a closed-loop simulated participant, an LSL inlet. Sinks
+(:mod:`.sinks`): WebSocket fan-out, an LSL outlet of the commands, the viser hand. FastAPI and
+viser are imported only by the API and the viewer sink's caller.
+"""
+
+from .clock import RealClock, VirtualClock
+from .control import MODES, POSITION, VELOCITY, LiveParams, control_step
+from .loop import LiveLoop, LoopStats, LoopStatus, Plan
+from .safety import FaultCounts, Safety, SafetyConfig, Verdict
+from .service import LiveError, LiveService
+from .sinks import Broadcaster, LslCommandOutlet, Recorder, ViewerSink
+from .sources import LslSource, ReplaySource, SimulatorSource, SourceError, movement_programme
+from .task import TaskConfig, TaskPlan, TaskRun, cross_lag, make_plan, score_task
+from .tick import Feedback, Tick
+
+__all__ = [
+    "MODES",
+    "POSITION",
+    "VELOCITY",
+    "Broadcaster",
+    "FaultCounts",
+    "Feedback",
+    "LiveError",
+    "LiveLoop",
+    "LiveParams",
+    "LiveService",
+    "LoopStats",
+    "LoopStatus",
+    "LslCommandOutlet",
+    "LslSource",
+    "Plan",
+    "RealClock",
+    "Recorder",
+    "ReplaySource",
+    "Safety",
+    "SafetyConfig",
+    "SimulatorSource",
+    "SourceError",
+    "TaskConfig",
+    "TaskPlan",
+    "TaskRun",
+    "Tick",
+    "Verdict",
+    "ViewerSink",
+    "VirtualClock",
+    "control_step",
+    "cross_lag",
+    "make_plan",
+    "movement_programme",
+    "score_task",
+]

@@ -1,0 +1,53 @@
+"""Clocks for the live loop: real time on ``time.perf_counter`` and a virtual clock that
+jumps to each deadline, so a whole hand-matching task runs in seconds with the same tick code."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Protocol
+
+
+class Clock(Protocol):
+    def now(self) -> float:
+        """Seconds on a monotonic scale."""
+
+    def wait_until(self, deadline: float, stop: threading.Event) -> bool:
+        """Block until ``deadline`` (or until ``stop`` is set); return ``stop.is_set()``."""
+
+
+class RealClock:
+    """Monotonic real time. Waiting blocks on the stop event with a timeout: no busy polling,
+    and a stop wakes the loop at once."""
+
+    realtime = True
+
+    def now(self) -> float:
+        return time.perf_counter()
+
+    def wait_until(self, deadline: float, stop: threading.Event) -> bool:
+        remaining = deadline - time.perf_counter()
+        if remaining > 0:
+            stop.wait(remaining)
+        return stop.is_set()
+
+
+class VirtualClock:
+    """Simulated time: waiting moves the clock to the deadline instantly."""
+
+    realtime = False
+
+    def __init__(self, start: float = 0.0):
+        self._t = float(start)
+
+    def now(self) -> float:
+        return self._t
+
+    def wait_until(self, deadline: float, stop: threading.Event) -> bool:
+        self._t = max(self._t, float(deadline))
+        time.sleep(0)  # let other threads (a real-time loop) have the interpreter
+        return stop.is_set()
+
+    def advance(self, seconds: float) -> None:
+        """Let simulated time pass (e.g. to model a slow tick)."""
+        self._t += float(seconds)

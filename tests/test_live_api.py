@@ -1,0 +1,235 @@
+"""The live routes on a real uvicorn server: WebSocket ticks, a PATCH during replay, the
+hand-matching task in virtual time, the viewer's address and its port rule."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+import uuid
+
+import httpx
+import numpy as np
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from handtune.api import Settings
+from handtune.api.server import serve_in_thread
+from handtune.decoder import modify
+
+KEYS = {"t", "seq", "raw", "output", "command", "target"}
+
+
+def _settings(data_dir, **kwargs) -> Settings:
+    base = {"data_dir": data_dir, "port": 0, "job_executor": "thread", "live": True,
+            "viser_port": None, "frontend_dir": None}
+    return Settings(**{**base, **kwargs})
+
+
+def _train(client: httpx.Client) -> tuple[str, str]:
+    r = client.post("/api/sessions/simulate",
+                    json={"preset": "amputee-emg", "seed": 1, "trials": 2, "hold_s": 2.0})
+    assert r.status_code == 201, r.text
+    session = r.json()["id"]
+    job = client.post(f"/api/sessions/{session}/decoders", json={}).json()["id"]
+    deadline = time.monotonic() + 60
+    while (state := client.get(f"/api/jobs/{job}").json())["state"] not in ("done", "failed"):
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert state["state"] == "done", state
+    return session, state["result"]["decoder"]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    settings = _settings(tmp_path_factory.mktemp("live") / "data")
+    with serve_in_thread(settings) as running, httpx.Client(
+        base_url=running.url, headers=running.headers, timeout=60
+    ) as client:
+        session, decoder = _train(client)
+        yield running, client, session, decoder
+        client.post("/api/live/stop")
+
+
+class Listener:
+    """Collects the WebSocket's messages in a thread."""
+
+    def __init__(self, running, query: str | None = None):
+        url = running.url.replace("http://", "ws://") + "/api/live/ws"
+        self.ws = connect(f"{url}?{query or 'token=' + running.token}")
+        self.messages: list[dict] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import json
+
+        while not self._stop.is_set():
+            try:
+                self.messages.append(json.loads(self.ws.recv(timeout=0.2)))
+            except TimeoutError:
+                continue
+            except Exception:  # noqa: BLE001 - the connection closed: the listener is done
+                return
+
+    def wait(self, n: int, timeout: float = 10.0) -> list[dict]:
+        deadline = time.monotonic() + timeout
+        while len(self.messages) < n and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert len(self.messages) >= n, f"only {len(self.messages)} messages"
+        return list(self.messages)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.ws.close()
+
+
+def test_websocket_sends_well_formed_ticks(server):
+    running, client, _, decoder = server
+    outlet = f"handtune-test-{uuid.uuid4().hex}"
+    r = client.post("/api/live/start", json={"decoder": decoder, "source": {"kind": "simulator"},
+                                             "lsl_outlet": outlet})
+    assert r.status_code == 200, r.text
+    assert r.json()["source"]["kind"] == "simulator" and r.json()["source"]["seed"] == 1
+    assert r.json()["lsl_outlet"] == outlet
+    listener = Listener(running)
+    try:
+        messages = listener.wait(20)
+        assert client.get("/api/live").json()["clients"] == 1
+    finally:
+        listener.close()
+    for m in messages:
+        assert set(m) == KEYS
+        for key in ("raw", "output", "command", "target"):
+            assert len(m[key]) == 6 and all(np.isfinite(m[key]))
+        assert all(-1 <= v <= 1 for v in m["command"] + m["output"])
+    seqs = [m["seq"] for m in messages]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # every tick, in order
+    steps = np.diff([m["t"] for m in messages]) * 30  # whole periods (a late slot is dropped)
+    assert np.allclose(steps, np.round(steps), atol=1e-3) and np.all(np.round(steps) >= 1)
+    status = client.get("/api/live").json()
+    assert status["state"] == "running" and status["decoder"] == decoder
+    assert status["ticks"]["count"] >= 20 and status["ticks"]["cost_mean_ms"] > 0
+    assert status["faults"]["nonfinite_frames"] == 0 and status["last"]["seq"] >= seqs[-1]
+    stopped = client.post("/api/live/stop").json()
+    assert stopped["state"] == "stopped" and stopped["last"]["command"] == [0.0] * 6
+
+
+def test_websocket_needs_the_token(server):
+    running, *_ = server
+    with pytest.raises(InvalidStatus):
+        Listener(running, query="token=wrong")
+
+
+def test_patch_during_replay_changes_output_within_two_ticks_raw_unchanged(server):
+    running, client, session_id, decoder_id = server
+    store = running.app.state.store
+    session, decoder = store.load_session(session_id), store.decoder_model(decoder_id)
+    before = store.params(decoder_id)
+    thresholds, gains, _, _ = before.arrays()
+    listener = Listener(running)
+    try:
+        r = client.post("/api/live/start", json={"decoder": decoder_id})
+        assert r.status_code == 200 and r.json()["source"]["kind"] == "replay"
+        sent = listener.wait(len(listener.messages) + 30)[-1]["seq"]  # seen before the PATCH
+        r = client.patch(f"/api/decoders/{decoder_id}/params/index_flex",
+                         json={"threshold": {"pos": 0.0, "neg": 0.0}})
+        assert r.status_code == 200, r.text
+        at_return = client.get("/api/live").json()["last"]["seq"]  # >= the loop's seq then
+        listener.wait(len(listener.messages) + 30)
+    finally:
+        listener.close()
+        client.post("/api/live/stop")
+    new_thresholds = thresholds.copy()
+    new_thresholds[2] = 0.0
+    # The replay restarted with a fresh filter, one session sample per slot (a slot dropped
+    # under load skips its sample): the run without any change is the batch decode of the
+    # samples of the slots that ran.
+    ticks = [m for m in listener.messages if round(m["t"] * 30) < session.n_samples]
+    seqs = np.array([m["seq"] for m in ticks])
+    np.testing.assert_array_equal(seqs, np.arange(len(seqs)))  # all ticks, no gap in seq
+    slots = np.round(np.array([m["t"] for m in ticks]) * 30).astype(int)
+    reference = decoder.decode(session.features[slots], gains=gains)
+    raw = np.array([m["raw"] for m in ticks])
+    np.testing.assert_allclose(raw, reference, atol=2e-6)  # raw unchanged by the PATCH
+    out = np.array([m["output"] for m in ticks])
+    matches_old = np.all(np.abs(out - modify(reference, thresholds, gains)) < 2e-6, axis=1)
+    matches_new = np.all(np.abs(out - modify(reference, new_thresholds, gains)) < 2e-6, axis=1)
+    assert np.all(matches_old[seqs <= sent])  # before the PATCH: the old threshold
+    assert np.all(matches_new[seqs >= at_return + 2])  # within two ticks of its return: new
+    assert np.mean(matches_old[seqs >= at_return + 2]) < 0.5  # (and the change is visible)
+    first = int(seqs[np.argmax(matches_new & ~matches_old)])
+    assert np.all(matches_new[seqs >= first])  # one clean switch
+    client.patch(f"/api/decoders/{decoder_id}/params/index_flex",
+                 json={"threshold": {"pos": float(thresholds[2, 0]),
+                                     "neg": float(thresholds[2, 1])}})
+
+
+def test_hand_matching_task_in_virtual_time(server):
+    _, client, _, decoder_id = server
+    body = {"decoder": decoder_id, "trials": 1, "duration_s": 3, "rest_s": 1, "clock": "virtual",
+            "conditions": ["kf", "current"], "seed": 4}
+    r = client.post("/api/live/task", json=body)
+    assert r.status_code == 202, r.text
+    task = r.json()
+    assert task["state"] == "running" and task["result"] is None and task["n_trials"] == 32
+    assert client.post("/api/live/task", json=body).status_code == 409  # one at a time
+    deadline = time.monotonic() + 60
+    while task["state"] == "running":
+        assert time.monotonic() < deadline
+        assert task["config"]["conditions"] == ["current", "kf"]  # blinded: not the order
+        time.sleep(0.1)
+        task = client.get(f"/api/live/task/{task['id']}").json()
+    assert task["state"] == "done", task
+    result = task["result"]
+    assert set(result["conditions"]) == {"kf", "current"}
+    for scores in result["conditions"].values():
+        assert scores["n_trials"] == 16
+        assert scores["intended_rmse"] > 0 and scores["hold_s"] >= 0
+    assert len(result["trials"]) == 32 and 0 <= result["lag_s"] <= 1
+    assert result["block_order"][0] != result["block_order"][1]
+    assert client.get("/api/live/task/nope").status_code == 404
+
+
+def test_start_errors_name_the_problem(server):
+    _, client, _, decoder_id = server
+    assert client.post("/api/live/start", json={"decoder": "dec-missing"}).status_code == 404
+    r = client.post("/api/live/start", json={
+        "decoder": decoder_id, "source": {"kind": "lsl", "name": "no-such-stream",
+                                          "timeout_s": 0.2}})
+    assert r.status_code == 422 and "no stream" in r.json()["detail"]
+    r = client.post("/api/live/start", json={"decoder": decoder_id,
+                                             "source": {"kind": "simulator", "preset": "x",
+                                                        "seed": 0}})
+    assert r.status_code == 422 and "preset" in r.json()["detail"]
+    r = client.post("/api/live/task", json={"decoder": decoder_id, "conditions": ["okf"]})
+    assert r.status_code == 422 and "okf" in r.json()["detail"]
+    assert client.get("/api/viewer").json() == {"url": None}
+
+
+def test_viewer_runs_on_its_port_and_refuses_a_taken_one(tmp_path):
+    import asyncio
+
+    from handtune.api import create_app
+
+    async def lifespan(app) -> None:
+        async with app.router.lifespan_context(app):
+            pass
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(OSError, match="cannot bind"):  # the server does not come up
+            asyncio.run(lifespan(create_app(_settings(tmp_path / "a", viser_port=port))))
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free = probe.getsockname()[1]
+    with serve_in_thread(_settings(tmp_path / "b", viser_port=free)) as running, httpx.Client(
+        base_url=running.url, headers=running.headers
+    ) as client:
+        assert client.get("/api/viewer").json() == {"url": f"http://127.0.0.1:{free}/"}
+        assert httpx.get(f"http://127.0.0.1:{free}/", timeout=10).status_code == 200
