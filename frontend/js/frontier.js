@@ -1,0 +1,171 @@
+// The intended / unintended trade-off (issue 9 §4): a scatter of the frontier's points with the
+// KF and the default MKF marked and dominated points faded; clicking a point shows its
+// parameters and Apply sets them; the point whose parameters are in use stays highlighted.
+
+import { followJob, post } from "./api.js";
+import { COLORS, CONFIG, baseLayout, plotly } from "./charts.js";
+import { DIRECTIONS, dofLabel, pairAt, sameParameters } from "./dofs.js";
+import { applyJobResult } from "./optimise.js";
+import { state, on, decoderPath } from "./state.js";
+import { $, fmt, guarded, h, progressLine } from "./ui.js";
+
+let frontier = null; // the job's result: {kf, mkf, points: [...]}
+let frontierJob = null; // its job id (Apply names the job and the point)
+let chosen = null; // index of the point clicked
+
+function inUseIndex() {
+  if (!frontier || !state.params) return -1;
+  return frontier.points.findIndex((p) => sameParameters(state.params, p.thresholds, p.gains));
+}
+
+function pointText(p) {
+  return `weight ${p.intended_weight}: intended ${fmt(p.intended_rmse)}, unintended ${fmt(p.unintended_rmse)}` +
+    `${p.beats_kf ? " — beats the KF on both" : ""}${p.dominated ? " (dominated)" : ""}`;
+}
+
+async function draw() {
+  const el = $("#frontier-chart");
+  if (!frontier) {
+    el.hidden = true;
+    return;
+  }
+  el.hidden = false;
+  const pts = frontier.points;
+  const used = inUseIndex();
+  const data = [
+    {
+      type: "scatter", mode: "markers+text", name: "optimised points",
+      x: pts.map((p) => p.intended_rmse), y: pts.map((p) => p.unintended_rmse),
+      text: pts.map((p) => `w=${p.intended_weight}`), textposition: "top center",
+      customdata: pts.map((_, i) => i), hovertext: pts.map(pointText), hoverinfo: "text",
+      marker: {
+        size: 13, color: COLORS.current,
+        opacity: pts.map((p) => (p.dominated ? 0.25 : 1)),
+        symbol: pts.map((p) => (p.beats_kf ? "star" : "circle")),
+        line: { width: 1, color: "#ffffff" },
+      },
+    },
+  ];
+  if (frontier.kf) {
+    data.push({
+      type: "scatter", mode: "markers+text", name: "plain KF", x: [frontier.kf.intended_rmse], y: [frontier.kf.unintended_rmse],
+      text: ["KF"], textposition: "bottom center", hoverinfo: "name+x+y",
+      marker: { size: 14, symbol: "x", color: COLORS.cue },
+    });
+  }
+  const mkf = frontier.mkf || frontier.default || null;
+  if (mkf) {
+    data.push({
+      type: "scatter", mode: "markers+text", name: "default MKF", x: [mkf.intended_rmse], y: [mkf.unintended_rmse],
+      text: ["MKF"], textposition: "bottom center", hoverinfo: "name+x+y",
+      marker: { size: 13, symbol: "diamond", color: COLORS.mkf },
+    });
+  }
+  if (used >= 0) {
+    data.push({
+      type: "scatter", mode: "markers", name: "in use", hoverinfo: "skip", customdata: [used],
+      x: [pts[used].intended_rmse], y: [pts[used].unintended_rmse],
+      marker: { size: 24, symbol: "circle-open", color: "#16a34a", line: { width: 3 } },
+    });
+  }
+  if (chosen !== null && chosen !== used) {
+    data.push({
+      type: "scatter", mode: "markers", name: "selected", hoverinfo: "skip", customdata: [chosen],
+      x: [pts[chosen].intended_rmse], y: [pts[chosen].unintended_rmse],
+      marker: { size: 22, symbol: "circle-open", color: "#111827", line: { width: 2 } },
+    });
+  }
+  const layout = baseLayout({
+    height: 320,
+    xaxis: { title: { text: "intended RMSE (lower is better)" }, zeroline: false },
+    yaxis: { title: { text: "unintended RMSE" }, zeroline: false },
+    margin: { l: 56, r: 12, t: 28, b: 44 },
+  });
+  await plotly().react(el, data, layout, CONFIG);
+  if (!el.dataset.bound) {
+    el.on("plotly_click", (ev) => {
+      // Any trace that carries a point's index (the points, the "in use" and "selected" rings).
+      const point = ev.points && ev.points.find((p) => Number.isInteger(p.customdata));
+      if (point) select(point.customdata);
+    });
+    el.dataset.bound = "1";
+  }
+}
+
+function select(index) {
+  chosen = index;
+  const p = frontier.points[index];
+  $("#frontier-detail").hidden = false;
+  $("#frontier-detail-title").textContent = `Point ${index + 1}: ${pointText(p)}`;
+  $("#frontier-detail-table thead").replaceChildren(
+    h("tr", {}, h("th", { scope: "col" }, "DOF"),
+      ...DIRECTIONS.flatMap((dir) => [h("th", { scope: "col", class: "num" }, `threshold ${dir === "pos" ? "+" : "−"}`), h("th", { scope: "col", class: "num" }, `gain ${dir === "pos" ? "+" : "−"}`)])),
+  );
+  $("#frontier-detail-table tbody").replaceChildren(
+    ...state.params.dofs.map((dof, d) => {
+      const t = pairAt(p.thresholds, d);
+      const g = pairAt(p.gains, d);
+      return h("tr", {}, h("th", { scope: "row" }, dofLabel(dof.name).title),
+        ...DIRECTIONS.flatMap((dir) => [h("td", { class: "num" }, fmt(t[dir], 3)), h("td", { class: "num" }, fmt(g[dir], 3))]));
+    }),
+  );
+  $("#frontier-apply").disabled = index === inUseIndex();
+  draw();
+}
+
+function readWeights() {
+  const text = $("#frontier-weights").value.trim();
+  const weights = text.split(/[\s,;]+/).filter(Boolean).map(Number);
+  if (!weights.length || weights.some((w) => !Number.isFinite(w) || w <= 0)) {
+    throw new Error(`Intended weights: numbers > 0 separated by commas, got "${text}".`);
+  }
+  return weights;
+}
+
+async function compute(button) {
+  const bar = progressLine("frontier");
+  await guarded(button, "frontier-error", async () => {
+    if (!state.decoderId) throw new Error("Train or pick a decoder first.");
+    bar.show(0, "queued");
+    try {
+      const job = await post(decoderPath("/frontier"), { weights: readWeights() });
+      const done = await followJob(job, (j) => bar.show(j.progress ?? 0, j.message || j.state));
+      const result = done.result || {};
+      if (!Array.isArray(result.points)) throw new Error("The frontier job finished without points in its result.");
+      frontier = result;
+      frontierJob = done.id;
+      chosen = null;
+      $("#frontier-detail").hidden = true;
+      await draw();
+    } finally {
+      bar.hide();
+    }
+  });
+}
+
+export function setupFrontier() {
+  $("#frontier-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    compute($("#frontier-button"));
+  });
+  $("#frontier-apply").addEventListener("click", async (ev) => {
+    const button = ev.currentTarget;
+    await guarded(null, "frontier-error", async () => {
+      if (chosen === null) return;
+      button.disabled = true;
+      try {
+        await applyJobResult(frontierJob, chosen);
+      } finally {
+        button.disabled = chosen === inUseIndex();
+      }
+      await draw();
+    });
+  });
+  on("decoder", () => {
+    frontier = null;
+    chosen = null;
+    $("#frontier-detail").hidden = true;
+    draw();
+  });
+  on("params", () => { if (frontier) draw(); });
+}

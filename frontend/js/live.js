@@ -1,0 +1,295 @@
+// The live side: the viser hand (iframe at GET /api/viewer's url), start/stop of a source,
+// the loop's statistics, and live traces of raw / output / command per DOF from the WebSocket
+// /api/live/ws, drawn with plotly's extendTraces a few times a second (not once per tick).
+
+import { get, post } from "./api.js";
+import { COLORS, CONFIG, axisRef, plotly, stackedLayout } from "./charts.js";
+import { state, on } from "./state.js";
+import { $, clearError, fmt, guarded, h, showError } from "./ui.js";
+
+const WINDOW_S = 10;
+const FLUSH_MS = 150;
+// Drawn in this order: the command (wide) under the output, so both show where they agree.
+const SERIES = [
+  ["raw", "raw (filter state)", COLORS.raw, 1],
+  ["command", "command", COLORS.command, 3.5],
+  ["output", "output", COLORS.output, 1.5],
+  ["target", "target", COLORS.target, 1.5],
+];
+
+const live = {
+  ws: null,
+  retry: 0,
+  names: [],
+  buffer: [], // ticks not yet drawn
+  history: [], // the last WINDOW_S of ticks (to redraw after the chart was hidden)
+  drawn: false,
+  resetting: false,
+  lastTick: null,
+  ticks: 0,
+  status: null,
+};
+// For tests and scripts: the last tick received and the count.
+window.handtuneLive = live;
+
+function dofNames() {
+  if (state.params && state.params.dofs) return state.params.dofs.map((d) => d.name);
+  if (live.lastTick) return live.lastTick.output.map((_, i) => `DOF ${i}`);
+  return [];
+}
+
+function chartVisible() {
+  const dock = $("#hand-dock");
+  return dock && getComputedStyle(dock).display !== "none";
+}
+
+function emptyTraces(names) {
+  const data = [];
+  names.forEach((_, d) => {
+    for (const [key, title, color, width] of SERIES) {
+      data.push({
+        type: "scatter", mode: "lines", x: [], y: [], name: title, legendgroup: key, showlegend: d === 0,
+        yaxis: axisRef(d), line: { color, width, dash: key === "target" ? "dash" : "solid" },
+      });
+    }
+  });
+  return data;
+}
+
+async function resetChart() {
+  live.names = dofNames();
+  const layout = stackedLayout(live.names, { gap: 0.025, extra: { margin: { l: 28, r: 8, t: 4, b: 32 }, uirevision: "live" } });
+  // Rows are short here: one tick label (0) per row; the range is always [-1, 1].
+  live.names.forEach((_, i) => { layout[i === 0 ? "yaxis" : `yaxis${i + 1}`].tickvals = [0]; });
+  layout.xaxis.title = { text: "time (s)" };
+  layout.xaxis.autorange = true;
+  await plotly().react("live-chart", emptyTraces(live.names), layout, { ...CONFIG, displayModeBar: false });
+  live.drawn = false;
+}
+
+/** Draw what arrived since the last flush (or everything kept when the chart was hidden). */
+function flush() {
+  if (!window.Plotly || !chartVisible()) return;
+  const el = $("#live-chart");
+  const names = dofNames();
+  if (!names.length || live.resetting) return;
+  if (!el.data || names.join() !== live.names.join()) {
+    live.resetting = true;
+    resetChart().finally(() => { live.resetting = false; });
+    return;
+  }
+  const ticks = live.drawn ? live.buffer : live.history;
+  live.buffer = [];
+  if (!ticks.length) return;
+  const x = [];
+  const y = [];
+  const indices = [];
+  const D = names.length;
+  for (let d = 0; d < D; d++) {
+    SERIES.forEach(([key], s) => {
+      indices.push(d * SERIES.length + s);
+      x.push(ticks.map((t) => t.t));
+      y.push(ticks.map((t) => (t[key] ? t[key][d] : null)));
+    });
+  }
+  const maxPoints = Math.round(WINDOW_S * 30);
+  if (!live.drawn) {
+    // After being hidden: replace the data wholesale instead of extending stale traces.
+    el.data.forEach((trace, i) => { trace.x = []; trace.y = []; });
+  }
+  // maxPoints keeps the last WINDOW_S per trace; the x axis autoranges over them.
+  plotly().extendTraces(el, { x, y }, indices, maxPoints);
+  live.drawn = true;
+}
+
+function onTick(msg) {
+  if (!msg || !Array.isArray(msg.output)) return;
+  if (live.lastTick && msg.t < live.lastTick.t) {
+    // A new loop (its clock starts at 0): start the traces afresh.
+    live.history = [];
+    live.buffer = [];
+    live.drawn = false;
+  }
+  live.lastTick = msg;
+  live.ticks += 1;
+  live.buffer.push(msg);
+  live.history.push(msg);
+  const keep = WINDOW_S * 30;
+  if (live.history.length > keep * 1.5) live.history.splice(0, live.history.length - keep);
+  if (live.buffer.length > keep) live.buffer.splice(0, live.buffer.length - keep);
+}
+
+function connect() {
+  if (live.ws && live.ws.readyState <= 1) return;
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  const ws = new WebSocket(`${scheme}://${location.host}/api/live/ws`);
+  live.ws = ws;
+  ws.onopen = () => { live.retry = 0; clearError("live-error"); };
+  ws.onmessage = (ev) => {
+    try {
+      const msg = JSON.parse(ev.data);
+      if (msg && msg.type === "state") live.status = msg;
+      else onTick(msg);
+    } catch {
+      /* not JSON: ignore */
+    }
+  };
+  ws.onclose = (ev) => {
+    live.ws = null;
+    if (ev.code === 4401 || ev.code === 1008) {
+      showError("live-error", new Error("The live stream refused the connection: not signed in (open the link with ?token=…)."));
+      return;
+    }
+    // Reconnect with a growing delay: the server may be restarting.
+    const delay = Math.min(5000, 250 * 2 ** live.retry++);
+    setTimeout(connect, delay);
+  };
+}
+
+// ---- viewer ------------------------------------------------------------------------------
+
+const VIEWER_KEY = "handtune.viewer";
+
+function viewerOn() {
+  return localStorage.getItem(VIEWER_KEY) !== "off";
+}
+
+/** The 3D hand on or off (remembered). Off hides the viewer, and the browser stops drawing
+ * a hidden frame: a computer without a graphics card, which renders it in software, then
+ * spends its time on the page instead. On again is instant (the viewer stays connected). */
+function setViewer(on) {
+  localStorage.setItem(VIEWER_KEY, on ? "on" : "off");
+  showViewer(on);
+  if (on) loadViewer();
+}
+
+function showViewer(on) {
+  $("#viewer-toggle").checked = on;
+  $("#viewer-off").hidden = on;
+  $("#viewer-frame").classList.toggle("paused", !on);
+}
+
+async function loadViewer() {
+  const frame = $("#viewer-frame");
+  if (frame.dataset.loaded || !viewerOn()) return;
+  clearError("viewer-error");
+  try {
+    const { url } = await get("/api/viewer");
+    if (!url) throw new Error("The server has no viewer running.");
+    if (!viewerOn()) return; // switched off meanwhile
+    // "0.0.0.0" or "localhost" in the answer: use the host the page was opened on.
+    const target = new URL(url, location.href);
+    if (["0.0.0.0", "::", "[::]"].includes(target.hostname)) target.hostname = location.hostname;
+    frame.src = target.toString();
+    frame.dataset.loaded = "1";
+  } catch (err) {
+    showError("viewer-error", err);
+  }
+}
+
+// ---- source and statistics -----------------------------------------------------------------
+
+function sourceFields() {
+  const kind = $("#live-source").value;
+  $("#live-replay-field").hidden = kind !== "replay";
+  $("#live-lsl-field").hidden = kind !== "lsl";
+}
+
+function sourceBody() {
+  const kind = $("#live-source").value;
+  const source = { kind };
+  if (kind === "replay" && $("#live-replay-session").value) source.session = $("#live-replay-session").value;
+  if (kind === "lsl") {
+    const name = $("#live-lsl-name").value.trim();
+    if (!name) throw new Error("LSL: enter the stream's name (or type).");
+    source.name = name;
+  }
+  return source;
+}
+
+function renderStatus(s) {
+  live.status = s;
+  const running = s && (s.state === "running" || s.running === true);
+  const pill = $("#live-state");
+  const kind = s && s.source ? (typeof s.source === "string" ? s.source : s.source.kind) : "";
+  pill.textContent = running ? `running${kind ? `: ${kind}` : ""}` : (s && s.state) || "stopped";
+  pill.classList.toggle("on", Boolean(running));
+  $("#live-stop").disabled = !running;
+  const facts = [["State", pill.textContent]];
+  if (s) {
+    if (s.decoder) facts.push(["Decoder", String(s.decoder)]);
+    if (Number.isFinite(s.rate_hz)) facts.push(["Rate (Hz)", fmt(s.rate_hz, 1)]);
+    if (s.params_version !== undefined && s.params_version !== null) facts.push(["Parameter version", String(s.params_version)]);
+    if (s.error) facts.push(["Error", String(s.error)]);
+    // GET /api/live: {state, source: {kind, ...}, ticks: {count, late, dropped, cost_mean_ms, ...}, faults}
+    const stats = s.ticks && typeof s.ticks === "object" ? s.ticks : s.stats || {};
+    for (const [key, title, digits] of [["count", "Ticks", 0], ["late", "Late ticks", 0], ["dropped", "Dropped ticks", 0],
+      ["cost_mean_ms", "Tick cost mean (ms)", 2], ["cost_p99_ms", "Tick cost p99 (ms)", 2], ["jitter_p99_ms", "Period jitter p99 (ms)", 2]]) {
+      if (Number.isFinite(stats[key])) facts.push([title, fmt(stats[key], digits)]);
+    }
+    const faults = s.faults || s.fault_counters;
+    if (faults && typeof faults === "object") {
+      const text = Object.entries(faults).filter(([, v]) => Number(v) > 0).map(([k, v]) => `${k.replace(/_/g, " ")} ${v}`).join(", ");
+      facts.push(["Faults", text || "none"]);
+    }
+    if (s.clients !== undefined) facts.push(["Stream clients", String(s.clients)]);
+  }
+  facts.push(["Frames received here", String(live.ticks)]);
+  $("#live-stats").replaceChildren(...facts.flatMap(([k, v]) => [h("dt", {}, k), h("dd", {}, v)]));
+}
+
+async function pollStatus() {
+  try {
+    renderStatus(await get("/api/live"));
+    clearError("live-stats-error");
+  } catch (err) {
+    showError("live-stats-error", err);
+  }
+}
+
+async function start(button) {
+  await guarded(button, "live-error", async () => {
+    if (!state.decoderId) throw new Error("Train or pick a decoder first.");
+    const answer = await post("/api/live/start", { decoder: state.decoderId, source: sourceBody() });
+    renderStatus(answer && answer.state ? answer : await get("/api/live"));
+    connect();
+  });
+}
+
+async function stop(button) {
+  await guarded(button, "live-error", async () => {
+    const answer = await post("/api/live/stop", {});
+    renderStatus(answer && answer.state ? answer : await get("/api/live"));
+  });
+}
+
+function renderSessionOptions() {
+  const select = $("#live-replay-session");
+  const keep = select.value;
+  select.replaceChildren(h("option", { value: "" }, "the decoder's own"),
+    ...state.sessions.map((s) => h("option", { value: s.id }, `${s.participant ?? (s.meta && s.meta.participant) ?? "session"} (${String(s.id).slice(0, 8)})`)));
+  select.value = keep;
+}
+
+export function setupLive() {
+  $("#live-source").addEventListener("change", sourceFields);
+  $("#viewer-toggle").addEventListener("change", (ev) => setViewer(ev.currentTarget.checked));
+  showViewer(viewerOn());
+  $("#live-form").addEventListener("submit", (ev) => { ev.preventDefault(); start($("#live-start")); });
+  $("#live-stop").addEventListener("click", (ev) => stop(ev.currentTarget));
+  sourceFields();
+  on("sessions", renderSessionOptions);
+  on("view", (view) => {
+    if (view === "tune" || view === "live") {
+      loadViewer();
+      if (window.Plotly) {
+        plotly().Plots.resize($("#live-chart"));
+        live.drawn = false; // redraw the kept window once visible
+      }
+    }
+    if (view === "live") pollStatus();
+  });
+  connect();
+  setInterval(flush, FLUSH_MS);
+  setInterval(() => { if (state.view === "live" || state.view === "tune") pollStatus(); }, 2000);
+}

@@ -1,0 +1,100 @@
+// Boot: drop the token from the address bar (the server has set the cookie), wire the views,
+// load sessions and decoders, and open on the main screen — Tune beside the live hand — when a
+// decoder exists, else on Sessions. Views are addressed by the hash (#sessions, #tune, ...).
+
+import { setupEvaluate } from "./evaluate.js";
+import { setupFrontier } from "./frontier.js";
+import { setupHistory } from "./history.js";
+import { setupLive } from "./live.js";
+import { setupOptimise } from "./optimise.js";
+import { setupSessions } from "./sessions.js";
+import { state, emit, on, refreshDecoders, refreshSessions, selectDecoder } from "./state.js";
+import { setupTask } from "./task.js";
+import { setupTrain, decoderLabel } from "./train.js";
+import { setupTune, settled } from "./tune.js";
+import { $, $$, clearError, h, showGlobalError } from "./ui.js";
+
+const VIEWS = ["sessions", "train", "tune", "evaluate", "live"];
+
+function show(view) {
+  if (!VIEWS.includes(view)) view = state.decoderId ? "tune" : "sessions";
+  state.view = view;
+  document.body.dataset.view = view;
+  for (const v of VIEWS) {
+    document.getElementById(`view-${v}`).hidden = v !== view;
+    const tab = document.getElementById(`tab-${v}`);
+    tab.setAttribute("aria-selected", String(v === view));
+    tab.tabIndex = v === view ? 0 : -1;
+  }
+  emit("view", view);
+}
+
+function setupTabs() {
+  const tabs = $$('[role="tab"]');
+  for (const tab of tabs) {
+    tab.addEventListener("click", () => { location.hash = `#${tab.dataset.view}`; });
+    tab.addEventListener("keydown", (ev) => {
+      // Arrow keys move between tabs (WAI-ARIA tabs pattern).
+      const i = tabs.indexOf(tab);
+      const next = ev.key === "ArrowRight" ? i + 1 : ev.key === "ArrowLeft" ? i - 1 : null;
+      if (next === null) return;
+      ev.preventDefault();
+      const target = tabs[(next + tabs.length) % tabs.length];
+      target.focus();
+      location.hash = `#${target.dataset.view}`;
+    });
+  }
+  window.addEventListener("hashchange", () => show(location.hash.slice(1)));
+}
+
+function renderDecoderOptions() {
+  const select = $("#decoder-select");
+  select.replaceChildren(
+    ...(state.decoders.length ? state.decoders.map((d) => h("option", { value: d.id }, decoderLabel(d))) : [h("option", { value: "" }, "none yet")]),
+  );
+  select.value = state.decoderId || "";
+}
+
+function setupDecoderPicker() {
+  const select = $("#decoder-select");
+  select.addEventListener("change", () =>
+    selectDecoder(select.value).catch(showGlobalError));
+  on("decoders", renderDecoderOptions);
+  on("decoder", () => { select.value = state.decoderId || ""; });
+}
+
+async function boot() {
+  const url = new URL(location.href);
+  if (url.searchParams.has("token")) {
+    // The server set an HttpOnly cookie when it answered this URL; keep the token out of
+    // the address bar, history and screenshots.
+    url.searchParams.delete("token");
+    history.replaceState(null, "", url.pathname + url.search + url.hash);
+  }
+  setupTabs();
+  setupDecoderPicker();
+  setupSessions();
+  setupTrain();
+  setupTune();
+  setupOptimise();
+  setupFrontier();
+  setupHistory();
+  setupEvaluate();
+  setupLive();
+  setupTask();
+  try {
+    await Promise.all([refreshSessions(), refreshDecoders()]);
+    clearError("global-error");
+    const latest = state.decoders[state.decoders.length - 1];
+    if (latest) await selectDecoder(latest.id);
+  } catch (err) {
+    showGlobalError(err);
+  }
+  show(location.hash.slice(1));
+  document.body.dataset.ready = "1";
+}
+
+// For tests and scripts: the shared state and a promise that edits have reached the server.
+window.handtune = { state, settled, selectDecoder };
+
+boot();

@@ -1,0 +1,205 @@
+// Sessions view: upload (with progress), simulate a demo participant, list, preview, delete.
+
+import { del, followJob, get, post, upload } from "./api.js";
+import { COLORS, CONFIG, axisRef, plotly, stackedLayout } from "./charts.js";
+import { state, on, refreshSessions, refreshDecoders, selectDecoder } from "./state.js";
+import { $, clearError, confirmAction, fmtDuration, fmtTime, guarded, h, progressLine, showError } from "./ui.js";
+
+/** The fields a session answer may carry, read tolerantly (top level or under meta). */
+export function sessionFacts(s) {
+  const meta = s.meta && typeof s.meta === "object" ? s.meta : {};
+  const counts = s.channel_counts || s.channels_by_kind || s.channels || meta.channel_counts || {};
+  return {
+    participant: s.participant ?? meta.participant ?? "—",
+    date: s.date ?? meta.date ?? s.created_at ?? s.created ?? null,
+    counts: typeof counts === "object" ? counts : {},
+    channels: s.n_channels ?? Object.values(counts).reduce((a, b) => a + Number(b || 0), 0),
+    trials: s.n_trials ?? s.trials ?? "—",
+    duration: s.duration_s ?? null,
+    name: s.name ?? s.filename ?? meta.name ?? null,
+  };
+}
+
+export function sessionLabel(s) {
+  const f = sessionFacts(s);
+  const date = f.date ? fmtTime(f.date).slice(0, 10) : "";
+  return `${f.participant}${date ? ` · ${date}` : ""} · ${f.trials} trials (${String(s.id).slice(0, 8)})`;
+}
+
+function channelText(counts) {
+  const parts = Object.entries(counts)
+    .filter(([, n]) => Number(n) > 0)
+    .map(([kind, n]) => `${n} ${kind === "emg" ? "EMG" : kind}`);
+  return parts.length ? parts.join(", ") : "—";
+}
+
+function renderTable() {
+  const body = $("#sessions-table tbody");
+  body.replaceChildren();
+  $("#sessions-empty").hidden = state.sessions.length > 0;
+  for (const s of state.sessions) {
+    const f = sessionFacts(s);
+    const row = h(
+      "tr",
+      { dataset: { session: s.id } },
+      h("td", {}, f.participant, f.name ? h("span", { class: "muted small" }, ` ${f.name}`) : null),
+      h("td", {}, f.date ? fmtTime(f.date) : "—"),
+      h("td", {}, channelText(f.counts)),
+      h("td", { class: "num" }, f.trials),
+      h("td", { class: "num" }, f.duration !== null ? fmtDuration(f.duration) : "—"),
+      h(
+        "td",
+        { class: "row-actions" },
+        h("button", { type: "button", class: "secondary small", onclick: () => preview(s), "aria-label": `Preview session of ${f.participant}` }, "Preview"),
+        h("button", { type: "button", class: "small", onclick: () => trainFrom(s), "aria-label": `Train a decoder on the session of ${f.participant}` }, "Train…"),
+        h("button", { type: "button", class: "danger small", onclick: (ev) => remove(s, ev.currentTarget), "aria-label": `Delete session of ${f.participant}` }, "Delete"),
+      ),
+    );
+    body.append(row);
+  }
+}
+
+function trainFrom(s) {
+  $("#train-session").value = s.id;
+  location.hash = "#train";
+}
+
+async function remove(s, button) {
+  const f = sessionFacts(s);
+  const decoders = state.decoders.filter((d) => d.session === s.id).length;
+  const also = decoders ? ` and the ${decoders === 1 ? "decoder" : `${decoders} decoders`} trained on it` : "";
+  const ok = await confirmAction(
+    "Delete this session?",
+    `The session of ${f.participant} (${f.trials} trials)${also} will be removed from the store. The audit trail keeps its rows.`,
+  );
+  if (!ok) return;
+  await guarded(button, "sessions-error", async () => {
+    await del(`/api/sessions/${encodeURIComponent(s.id)}`);
+    if ($("#session-preview-card").dataset.session === s.id) $("#session-preview-card").hidden = true;
+    await refreshSessions();
+    const left = await refreshDecoders();
+    if (state.decoderId && !left.some((d) => d.id === state.decoderId)) {
+      await selectDecoder(left.length ? left[left.length - 1].id : null);
+    }
+  });
+}
+
+/** Plot a session's cue per DOF with a few feature channels (downsampled by the server). */
+async function preview(s) {
+  const card = $("#session-preview-card");
+  card.hidden = false;
+  card.dataset.session = s.id;
+  $("#session-preview-title").textContent = `Session preview — ${sessionFacts(s).participant}`;
+  clearError("session-preview-error");
+  try {
+    const traces = await get(`/api/sessions/${encodeURIComponent(s.id)}/traces?max_points=1500`);
+    const t = traces.t_s || [];
+    // cue and features are {name: values}; DOFs in the session's order.
+    const names = Object.keys(traces.cue || {});
+    const data = names.map((name, i) => ({
+      x: t, y: traces.cue[name], name: "cue", legendgroup: "cue", showlegend: i === 0,
+      line: { color: COLORS.cue, width: 1.5 }, yaxis: axisRef(i), type: "scatter", mode: "lines",
+    }));
+    const features = Object.entries(traces.features || {}).slice(0, 8);
+    const rows = [...names];
+    if (features.length) {
+      rows.push(`features (${features.length} shown, z-scored)`);
+      const k = names.length;
+      features.forEach(([channel, values], j) => {
+        data.push({
+          x: t, y: zscore(values), name: channel, yaxis: axisRef(k), type: "scatter", mode: "lines",
+          line: { width: 1 }, opacity: 0.7, legendgroup: "features", showlegend: j === 0 ? true : false,
+        });
+      });
+    }
+    const layout = stackedLayout(rows, { yRange: [-1.05, 1.05] });
+    if (features.length) {
+      const key = `yaxis${rows.length}`;
+      layout[key] = { ...layout[key], range: [-3, 6], tickvals: [0] };
+    }
+    const rate = traces.rate_hz || 30;
+    layout.shapes = (traces.trials || []).map(([a, b]) => ({
+      type: "rect", xref: "x", yref: "paper", x0: a / rate, x1: b / rate, y0: 0, y1: 1,
+      fillcolor: "#fde68a", opacity: 0.18, line: { width: 0 },
+    }));
+    await plotly().react("session-preview-chart", data, layout, CONFIG);
+  } catch (err) {
+    showError("session-preview-error", err);
+  }
+}
+
+function zscore(values) {
+  const n = values.length || 1;
+  const mean = values.reduce((a, b) => a + b, 0) / n;
+  const sd = Math.sqrt(values.reduce((a, b) => a + (b - mean) ** 2, 0) / n) || 1;
+  return values.map((v) => (v - mean) / sd);
+}
+
+function setupUpload() {
+  const form = $("#upload-form");
+  const bar = progressLine("upload");
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const input = $("#upload-file");
+    $("#upload-status").textContent = "";
+    const file = input.files && input.files[0];
+    if (!file) {
+      showError("upload-error", new Error("Choose a session file first."));
+      return;
+    }
+    await guarded($("#upload-button"), "upload-error", async () => {
+      bar.show(0, file.name);
+      try {
+        const session = await upload("/api/sessions", file, (f, loaded, total) =>
+          bar.show(f, `${(loaded / 1048576).toFixed(1)} of ${(total / 1048576).toFixed(1)} MiB`),
+        );
+        $("#upload-status").textContent = `Stored ${file.name}: ${sessionFacts(session).trials} trials.`;
+        form.reset();
+        await refreshSessions();
+      } finally {
+        bar.hide();
+      }
+    });
+  });
+}
+
+function setupSimulate() {
+  $("#simulate-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    $("#simulate-status").textContent = "";
+    const seed = Number($("#simulate-seed").value);
+    const trials = Number($("#simulate-trials").value);
+    const hold = Number($("#simulate-hold").value);
+    if (!Number.isInteger(seed) || seed < 0) return showError("simulate-error", new Error("Seed: a whole number ≥ 0."));
+    if (!Number.isInteger(trials) || trials < 1) return showError("simulate-error", new Error("Trials per movement: a whole number ≥ 1."));
+    if (!(hold > 0)) return showError("simulate-error", new Error("Hold: a number of seconds > 0."));
+    await guarded($("#simulate-button"), "simulate-error", async () => {
+      $("#simulate-status").textContent = "Simulating…";
+      const answer = await post("/api/sessions/simulate", { preset: $("#simulate-preset").value, seed, trials, hold_s: hold });
+      // The answer is the session (201) or, should simulation run as a job, a job (202).
+      let session = answer;
+      if (answer && answer.kind && answer.state) {
+        const job = await followJob(answer, (j) => {
+          $("#simulate-status").textContent = `Simulating… ${Math.round((j.progress || 0) * 100)} %`;
+        });
+        const id = job.result && (job.result.session || job.result.id);
+        session = await get(`/api/sessions/${encodeURIComponent(id)}`);
+      }
+      const f = sessionFacts(session);
+      $("#simulate-status").textContent = `Simulated ${f.participant}: ${f.trials} trials.`;
+      await refreshSessions();
+    });
+  });
+}
+
+export function setupSessions() {
+  setupUpload();
+  setupSimulate();
+  $("#sessions-refresh").addEventListener("click", (ev) =>
+    guarded(ev.currentTarget, "sessions-error", async () => {
+      await refreshSessions();
+      await refreshDecoders();
+    }),
+  );
+  on("sessions", renderTable);
+}

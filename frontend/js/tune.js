@@ -1,0 +1,219 @@
+// Tune view: one row per DOF — threshold and gain per direction (range + number, labelled,
+// keyboard-operable), position/velocity mode, enable switch. Every change is a PATCH of that
+// DOF (debounced lightly, one request in flight per DOF, later edits merged), so the live hand
+// and traces show it on the next tick. Reset to defaults reverts to the trained version.
+
+import { get, patch, post } from "./api.js";
+import { BOUNDS, DIRECTIONS, FIELDS, dofLabel } from "./dofs.js";
+import { state, on, decoderPath, setParams, reloadParams } from "./state.js";
+import { $, clearError, confirmAction, guarded, h, showError } from "./ui.js";
+
+const DEBOUNCE_MS = 120;
+
+/** Per DOF: {timer, pending: partial body, inflight: Promise|null} */
+const queues = new Map();
+
+const controlId = (dof, field, dir, kind) => `${field}-${dof}-${dir}${kind === "number" ? "-number" : ""}`;
+
+function clamp(field, value) {
+  const b = BOUNDS[field];
+  return Math.min(b.max, Math.max(b.min, value));
+}
+
+/** One pair of range + number inputs for (dof, field, direction), kept in step. */
+function parameterControl(dofName, field, dir) {
+  const b = BOUNDS[field];
+  const label = dofLabel(dofName);
+  const name = `${label.title.split(" (")[0]} — ${label[dir]} ${field}`;
+  const rangeId = controlId(dofName, field, dir, "range");
+  const numberId = controlId(dofName, field, dir, "number");
+  const range = h("input", {
+    type: "range", id: rangeId, min: b.min, max: b.max, step: b.step,
+    dataset: { dof: dofName, field, dir }, "aria-label": name,
+  });
+  const number = h("input", {
+    type: "number", id: numberId, min: b.min, max: b.max, step: b.step, inputmode: "decimal",
+    dataset: { dof: dofName, field, dir }, "aria-label": `${name} (value)`,
+  });
+  range.addEventListener("input", () => {
+    number.value = Number(range.value).toFixed(b.digits);
+    schedule(dofName, { [field]: { [dir]: Number(range.value) } });
+  });
+  number.addEventListener("change", () => {
+    const value = Number(number.value);
+    const errorId = `dof-${dofName}-error`;
+    if (number.value === "" || !Number.isFinite(value) || value < b.min || value > b.max) {
+      showError(errorId, new Error(`${name}: enter a number from ${b.min} to ${b.max}.`));
+      return;
+    }
+    clearError(errorId);
+    range.value = String(value);
+    schedule(dofName, { [field]: { [dir]: value } });
+  });
+  return h(
+    "span",
+    { class: `param param-${field}` },
+    h("label", { for: rangeId, class: "param-label" }, field === "threshold" ? "threshold" : "gain"),
+    range,
+    number,
+  );
+}
+
+function dofRow(dof) {
+  const label = dofLabel(dof.name);
+  const name = dof.name;
+  const modeName = `mode-${name}`;
+  const enabled = h("input", {
+    type: "checkbox", role: "switch", id: `enabled-${name}`, dataset: { dof: name },
+    onchange: (ev) => schedule(name, { enabled: ev.currentTarget.checked }, 0),
+  });
+  const modes = ["position", "velocity"].map((mode) =>
+    h("label", { class: "seg" },
+      h("input", {
+        type: "radio", name: modeName, value: mode, id: `mode-${name}-${mode}`,
+        onchange: (ev) => ev.currentTarget.checked && schedule(name, { mode }, 0),
+      }),
+      h("span", {}, mode)),
+  );
+  const lines = DIRECTIONS.map((dir) =>
+    h("div", { class: "dir-line" },
+      h("span", { class: "dir-name" }, h("span", { "aria-hidden": "true" }, dir === "pos" ? "+ " : "− "), label[dir]),
+      ...FIELDS.map((field) => parameterControl(name, field, dir))),
+  );
+  return h(
+    "fieldset",
+    { class: "dof-row", id: `dof-${name}`, dataset: { dof: name } },
+    h("legend", { class: "sr-only" }, `${label.title} (${name})`),
+    h("div", { class: "dof-head" },
+      h("span", { class: "dof-title", "aria-hidden": "true" }, label.title, h("code", { class: "muted small" }, ` ${name}`)),
+      h("label", { class: "switch", for: `enabled-${name}` }, enabled, h("span", {}, "enabled")),
+      h("fieldset", { class: "segmented" }, h("legend", { class: "sr-only" }, `${label.title} control mode`), ...modes)),
+    ...lines,
+    h("p", { class: "error", id: `dof-${name}-error`, role: "alert", hidden: true }),
+  );
+}
+
+/** Write server values into the controls, except those with an edit still on its way. */
+function fillRow(dof) {
+  const q = queues.get(dof.name);
+  const busy = q && (q.timer || q.inflight || Object.keys(q.pending).length);
+  const row = document.getElementById(`dof-${dof.name}`);
+  if (!row) return;
+  row.classList.toggle("disabled", !dof.enabled);
+  if (busy) return;
+  for (const field of FIELDS) {
+    for (const dir of DIRECTIONS) {
+      const value = dof[field] ? Number(dof[field][dir]) : NaN;
+      const range = document.getElementById(controlId(dof.name, field, dir, "range"));
+      const number = document.getElementById(controlId(dof.name, field, dir, "number"));
+      if (!Number.isFinite(value)) continue;
+      if (document.activeElement !== range) range.value = String(clamp(field, value));
+      if (document.activeElement !== number) number.value = value.toFixed(BOUNDS[field].digits);
+    }
+  }
+  document.getElementById(`enabled-${dof.name}`).checked = Boolean(dof.enabled);
+  const radio = document.getElementById(`mode-${dof.name}-${dof.mode === "velocity" ? "velocity" : "position"}`);
+  if (radio) radio.checked = true;
+}
+
+function render({ params }) {
+  const rows = $("#dof-rows");
+  const has = Boolean(state.decoderId && params && params.dofs);
+  $("#tune-empty").hidden = Boolean(state.decoderId);
+  $("#reset-defaults").disabled = !has;
+  $("#tune-version").textContent = has ? `parameter version ${params.version}` : "";
+  if (!has) {
+    rows.replaceChildren();
+    return;
+  }
+  const names = params.dofs.map((d) => d.name).join(",");
+  if (rows.dataset.names !== names || rows.dataset.decoder !== state.decoderId) {
+    queues.clear();
+    rows.replaceChildren(...params.dofs.map(dofRow));
+    rows.dataset.names = names;
+    rows.dataset.decoder = state.decoderId;
+  }
+  params.dofs.forEach(fillRow);
+}
+
+function merge(into, partial) {
+  for (const [key, value] of Object.entries(partial)) {
+    if (value && typeof value === "object") into[key] = { ...(into[key] || {}), ...value };
+    else into[key] = value;
+  }
+  return into;
+}
+
+/** Queue a partial change of one DOF; it is sent after DEBOUNCE_MS of quiet. */
+function schedule(dofName, partial, delay = DEBOUNCE_MS) {
+  let q = queues.get(dofName);
+  if (!q) {
+    q = { timer: null, pending: {}, inflight: null };
+    queues.set(dofName, q);
+  }
+  merge(q.pending, partial);
+  clearTimeout(q.timer);
+  q.timer = setTimeout(() => { q.timer = null; flush(dofName); }, delay);
+}
+
+async function flush(dofName) {
+  const q = queues.get(dofName);
+  if (!q || q.inflight || !Object.keys(q.pending).length) return;
+  const body = q.pending;
+  q.pending = {};
+  const decoder = state.decoderId;
+  const errorId = `dof-${dofName}-error`;
+  q.inflight = patch(decoderPath(`/params/${encodeURIComponent(dofName)}`), body)
+    .then((answer) => {
+      clearError(errorId);
+      if (decoder !== state.decoderId) return;
+      if (answer && Array.isArray(answer.dofs)) setParams(answer, "page");
+      else if (answer && answer.name && state.params) {
+        // The answer is the DOF alone (with the new version): splice it into the set.
+        const dofs = state.params.dofs.map((d) => (d.name === answer.name ? { ...d, ...answer } : d));
+        setParams({ version: answer.version ?? state.params.version + 1, dofs }, "page");
+      }
+    })
+    .catch(async (err) => {
+      showError(errorId, err);
+      // Show what the server holds again: the edit did not take.
+      if (decoder === state.decoderId) await reloadParams("error").catch(() => {});
+    })
+    .finally(() => {
+      q.inflight = null;
+      if (Object.keys(q.pending).length) flush(dofName);
+      else if (state.params) {
+        const dof = state.params.dofs.find((d) => d.name === dofName);
+        if (dof && !q.timer) fillRow(dof);
+      }
+    });
+}
+
+/** Resolve when no DOF has an edit waiting or on its way (for tests and before a PUT). */
+export async function settled() {
+  for (;;) {
+    const busy = [...queues.values()].filter((q) => q.timer || q.inflight || Object.keys(q.pending).length);
+    if (!busy.length) return;
+    await Promise.all(busy.map((q) => q.inflight || new Promise((r) => setTimeout(r, DEBOUNCE_MS))));
+  }
+}
+
+/** Reset to defaults = revert to the first version, the one training wrote (MKF defaults). */
+async function resetDefaults(button) {
+  const ok = await confirmAction("Reset to defaults?", "Every DOF goes back to the trained defaults (threshold 0.2, gain 1; uncued directions off). The change is recorded and can be reverted.", "Reset");
+  if (!ok) return;
+  await guarded(button, "tune-error", async () => {
+    await settled();
+    const history = await get(decoderPath("/params/history"));
+    const versions = (Array.isArray(history) ? history : history.versions || []).map((v) => Number(v.version)).filter(Number.isFinite);
+    if (!versions.length) throw new Error("No parameter history to reset to.");
+    const answer = await post(decoderPath("/params/revert"), { version: Math.min(...versions), reason: "reset to defaults" });
+    if (answer && answer.dofs) setParams(answer, "reset");
+    else await reloadParams("reset");
+  });
+}
+
+export function setupTune() {
+  on("params", render);
+  $("#reset-defaults").addEventListener("click", (ev) => resetDefaults(ev.currentTarget));
+}
