@@ -12,5 +12,8 @@ services:
       - "127.0.0.1:8080:8080"   # viser hand
     volumes:
       - handtune-data:/data
+    # Lets the 30 Hz live loop ask for real-time scheduling (GET /api/live shows what it got).
+    cap_add:
+      - SYS_NICE
 volumes:
   handtune-data:
