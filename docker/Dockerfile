@@ -4,7 +4,8 @@ FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
-    PIP_NO_CACHE_DIR=1
+    PIP_NO_CACHE_DIR=1 \
+    HANDTUNE_FRONTEND_DIR=/app/frontend
 
 RUN useradd --create-home --uid 10001 handtune
 WORKDIR /app

@@ -73,6 +73,10 @@ def test_docker_image_runs_the_serve_entry_point_with_a_health_check():
     )
     assert "/api/health" in dockerfile and re.search(r"^USER (?!root)\w+", dockerfile, re.M)
     assert 'VOLUME ["/data"]' in dockerfile and "EXPOSE 8000 8080" in dockerfile
+    # A non-editable install finds the dashboard only through HANDTUNE_FRONTEND_DIR.
+    frontend = re.search(r"HANDTUNE_FRONTEND_DIR=(\S+)", dockerfile).group(1)
+    assert re.search(rf"^COPY frontend \./frontend$", dockerfile, re.M) and frontend == "/app/frontend"
+    assert re.search(r"^WORKDIR /app$", dockerfile, re.M)
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,9 @@ import importlib
 import inspect
 import logging
 from collections.abc import AsyncIterator
-from pathlib import Path
 from typing import Any, Protocol
 
 from fastapi import Depends, FastAPI
-from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from .. import __version__
@@ -159,30 +157,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.include_router(module.router, dependencies=secured)
     frontend = settings.frontend_dir
     if frontend is not None and (frontend / "index.html").is_file():
-        _mount_dashboard(app, frontend)
+        vendor.mount_dashboard(app, frontend)  # last: the static mount matches every path
     app.add_middleware(TokenMiddleware, token=settings.token)
     return app
-
-
-def _mount_dashboard(app: FastAPI, frontend: Path) -> None:
-    """``/vendor/*`` (plotly.js from the installed wheel, :mod:`.vendor`) and the page at
-    ``/``; last, because the static mount matches every path."""
-    from fastapi.responses import FileResponse
-
-    try:
-        files = vendor.vendor_files()
-    except FileNotFoundError as exc:
-        log.warning("dashboard without charts: %s", exc)
-        files = {}
-
-    def route(path: Path) -> Any:
-        # A closure, not a default argument: FastAPI would make a parameter a query field.
-        def serve() -> FileResponse:
-            return FileResponse(path, media_type="text/javascript",
-                                headers={"Cache-Control": "public, max-age=86400"})
-
-        return serve
-
-    for url, path in files.items():
-        app.add_api_route(url, route(path), methods=["GET"], include_in_schema=False)
-    app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")

@@ -7,13 +7,12 @@ import os
 from pathlib import Path
 from typing import Literal
 
-_REPO_FRONTEND = Path(__file__).resolve().parents[3] / "frontend"
-FRONTEND_ENV = "HANDTUNE_FRONTEND_DIR"  # another copy of frontend/ (e.g. in Docker)
+from .vendor import FRONTEND_ENV, REPO_FRONTEND
 
 
 def _default_frontend() -> Path:
-    override = os.environ.get(FRONTEND_ENV)
-    return Path(override) if override else _REPO_FRONTEND
+    override = os.environ.get(FRONTEND_ENV)  # another copy of frontend/ (e.g. in Docker)
+    return Path(override) if override else REPO_FRONTEND
 
 
 @dataclasses.dataclass(frozen=True)

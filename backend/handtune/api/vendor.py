@@ -8,6 +8,7 @@ library. The page loads it from ``/vendor/plotly.min.js``.
 from __future__ import annotations
 
 import importlib.util
+import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -16,8 +17,11 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from fastapi import FastAPI
 
+log = logging.getLogger(__name__)
+
 #: Environment variable that points the app at another copy of ``frontend/`` (e.g. in Docker).
 FRONTEND_ENV = "HANDTUNE_FRONTEND_DIR"
+REPO_FRONTEND = Path(__file__).resolve().parents[3] / "frontend"
 
 
 def plotly_js() -> Path:
@@ -50,7 +54,7 @@ def frontend_dir() -> Path:
         FileNotFoundError: when it has no ``index.html``.
     """
     override = os.environ.get(FRONTEND_ENV)
-    directory = Path(override) if override else Path(__file__).resolve().parents[3] / "frontend"
+    directory = Path(override) if override else REPO_FRONTEND
     if not (directory / "index.html").is_file():
         raise FileNotFoundError(
             f"dashboard not found: {directory}/index.html is missing (set {FRONTEND_ENV})"
@@ -78,7 +82,12 @@ def mount_dashboard(app: FastAPI, frontend: Path | None = None) -> None:
 
         return serve
 
-    for url, path in vendor_files().items():
+    try:
+        files = vendor_files()
+    except FileNotFoundError as exc:  # the page still works, without charts
+        log.warning("dashboard without charts: %s", exc)
+        files = {}
+    for url, path in files.items():
         app.add_api_route(url, route(path), methods=["GET"], include_in_schema=False)
     directory = frontend if frontend is not None else frontend_dir()
     app.mount("/", StaticFiles(directory=directory, html=True), name="dashboard")

@@ -48,6 +48,10 @@ def services(app: FastAPI, settings: Settings) -> list[Any]:
 
 @router.get("/api/viewer", response_model=ViewerOut)
 def get_viewer(request: Request) -> dict[str, Any]:
-    """The 3D hand viewer's address, for the page's iframe."""
+    """The 3D hand viewer's address, for the page's iframe: the host this request came to
+    (so a browser on another machine, or through Docker's port mapping, reaches it) at the
+    viewer's port."""
     viewer = getattr(request.app.state, "viewer", None)
-    return {"url": None if viewer is None else viewer.url}
+    if viewer is None:
+        return {"url": None}
+    return {"url": str(request.url.replace(port=viewer.port, path="/", query="", fragment=""))}
