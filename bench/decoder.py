@@ -37,7 +37,7 @@ def main() -> None:
     t_select, chosen = best_of(lambda: select_channels(kinematics, features, 48))
     z = features[:, chosen]
     t_fit, kf = best_of(lambda: KalmanFilter().fit(kinematics, z, pairs))
-    t_decode, out = best_of(lambda: kf.decode(z))
+    t_decode, _ = best_of(lambda: kf.decode(z))
     t_train, _ = best_of(lambda: Decoder(channels=48).fit(session), repeat=3)
     stepper = kf.stepper()
     latencies = np.empty(len(z))

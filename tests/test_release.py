@@ -62,8 +62,8 @@ def test_readme_names_exactly_the_two_commands_and_ci_runs_the_test_one():
 
 def test_docker_image_runs_the_serve_entry_point_with_a_health_check():
     dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
-    entry = json.loads(re.search(r"^ENTRYPOINT (.+)$", dockerfile, re.M).group(1))
-    command = json.loads(re.search(r"^CMD (.+)$", dockerfile, re.M).group(1))
+    entry = json.loads(re.search(r"^ENTRYPOINT (.+)$", dockerfile, re.MULTILINE).group(1))
+    command = json.loads(re.search(r"^CMD (.+)$", dockerfile, re.MULTILINE).group(1))
     assert entry == ["handtune", "serve"]
     from handtune.cli import build_parser
 
@@ -71,12 +71,12 @@ def test_docker_image_runs_the_serve_entry_point_with_a_health_check():
     assert (args.host, args.port, args.viser_port, args.data_dir, args.demo) == (
         "0.0.0.0", 8000, 8080, "/data", True
     )
-    assert "/api/health" in dockerfile and re.search(r"^USER (?!root)\w+", dockerfile, re.M)
+    assert "/api/health" in dockerfile and re.search(r"^USER (?!root)\w+", dockerfile, re.MULTILINE)
     assert 'VOLUME ["/data"]' in dockerfile and "EXPOSE 8000 8080" in dockerfile
     # A non-editable install finds the dashboard only through HANDTUNE_FRONTEND_DIR.
     frontend = re.search(r"HANDTUNE_FRONTEND_DIR=(\S+)", dockerfile).group(1)
-    assert re.search(rf"^COPY frontend \./frontend$", dockerfile, re.M) and frontend == "/app/frontend"
-    assert re.search(r"^WORKDIR /app$", dockerfile, re.M)
+    assert re.search(r"^COPY frontend \./frontend$", dockerfile, re.MULTILINE) and frontend == "/app/frontend"
+    assert re.search(r"^WORKDIR /app$", dockerfile, re.MULTILINE)
 
 
 @pytest.fixture(scope="module")

@@ -43,7 +43,6 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
 def _cmd_train(args: argparse.Namespace) -> None:
     from .decoder import Decoder
-
     from .evaluate import split_trials
 
     session = load_session(args.session)

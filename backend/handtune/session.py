@@ -63,7 +63,7 @@ class Session:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        set_ = lambda name, value: object.__setattr__(self, name, value)
         set_("features", _float_matrix("features", self.features))
         set_("kinematics", _float_matrix("kinematics", self.kinematics))
         set_("rate_hz", _rate("rate_hz", self.rate_hz))

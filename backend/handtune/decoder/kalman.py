@@ -207,10 +207,11 @@ class KalmanFilter:
                 stepped = _FIRST_STEPS if accepted >= _FIRST_CHUNK // 2 else min(
                     stepped * 2, _MAX_STEPS
                 )
-            for t in range(t, min(n, t + (stepped if modes is not None else n))):
-                x = minimum(maximum(dot(m, x) + drive[t], lo), hi)
-                out[t] = x
-            t += 1
+            stop = n if modes is None else min(n, t + stepped)
+            for i in range(t, stop):
+                x = minimum(maximum(dot(m, x) + drive[i], lo), hi)
+                out[i] = x
+            t = stop
 
     def _modes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Eigen-decomposition of the converged transition, or None when it is too
