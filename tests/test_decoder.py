@@ -17,6 +17,7 @@ from handtune.decoder import (
     modify,
     select_channels,
     state_bounds,
+    training_samples,
 )
 
 
@@ -271,6 +272,29 @@ def test_decoder_disables_directions_its_training_trials_never_cue():
     session = make_session(n_trials=8, n_channels=10)
     decoder = Decoder(channels=4).fit(session, train_trials=[0, 1])  # only positive cues
     np.testing.assert_array_equal(decoder.gains_, [[1.0, 0.0], [1.0, 0.0]])
+
+
+def test_training_pairs_stay_inside_each_trial_segment():
+    session = make_session(n_trials=4)
+    index, pairs = training_samples(session, [1, 2])  # adjacent: segments [60, 110), [110, 160)
+    np.testing.assert_array_equal(index, np.arange(60, 160))
+    assert pairs.shape == (99,)
+    assert not pairs[49]  # 109 -> 110 crosses from trial 1's segment into trial 2's
+    assert pairs.sum() == 98
+    index, pairs = training_samples(session, [0, 2])  # apart: 59 -> 110 is no pair either
+    assert not pairs[59] and pairs.sum() == len(index) - 2
+
+
+def test_decoder_json_rejects_mismatched_matrices():
+    session = make_session(n_trials=8, n_channels=10)
+    data = Decoder(channels=4).fit(session).to_dict()
+    data["kalman"]["W"] = [[1.0]]
+    with pytest.raises(ValueError, match=r"Kalman matrices A, W, H, Q have shapes"):
+        Decoder.from_dict(data)
+    data = Decoder(channels=4).fit(session).to_dict()
+    data["kalman"]["Q"][0][0] = float("nan")
+    with pytest.raises(ValueError, match="must be finite"):
+        Decoder.from_dict(data)
 
 
 def test_decoder_json_rejects_garbage():

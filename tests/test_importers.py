@@ -301,3 +301,28 @@ def test_ninapro_s1_imports_into_a_session_that_trains():
     for dof in ("thumb_abd", "index_flex", "middle_flex"):
         d = DOF_NAMES.index(dof)
         assert np.corrcoef(decoded[:, d], cue[:, d])[0, 1] > 0.2, dof
+
+
+def test_mat_variables_are_size_checked_before_loading(tmp_path, monkeypatch):
+
+    import handtune.importers as importers
+
+    path = tmp_path / "bomb.mat"
+    scipy.io.savemat(path, {"features": np.zeros((2000, 100))}, do_compression=True)
+    assert path.stat().st_size < 50_000
+    monkeypatch.setattr(importers, "MAX_MAT_BYTES", 1_000_000)
+    with pytest.raises(importers.ImportFormatError, match="declare 1600000 bytes, more than"):
+        importers.import_mat(path)
+
+
+def test_corrupt_v73_file_is_an_import_error(tmp_path):
+
+    from handtune.importers import ImportFormatError, import_mat
+
+    path = tmp_path / "broken.mat"
+    with h5py.File(path, "w") as f:
+        f["features"] = np.zeros((10, 2))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])  # the superblock stays, the rest is gone
+    with pytest.raises(ImportFormatError, match="broken.mat: not a readable MATLAB"):
+        import_mat(path)

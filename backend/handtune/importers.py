@@ -32,7 +32,14 @@ import scipy.signal
 from handtune.features import emg_feature_names, emg_features, raw_to_session
 from handtune.features.framing import FRAME_RATE_HZ, FrameSchedule
 from handtune.features.raw import RAW_KEYS
-from handtune.session import DOF_NAMES, OPTIONAL_KEYS, REQUIRED_KEYS, Session, SessionError
+from handtune.session import (
+    DEFAULT_MAX_BYTES,
+    DOF_NAMES,
+    OPTIONAL_KEYS,
+    REQUIRED_KEYS,
+    Session,
+    SessionError,
+)
 
 FORMATS = ("mat", "ninapro", "raw")
 Progress = Callable[[float], Any]
@@ -72,6 +79,8 @@ _SCALAR_KEYS = {
 _VECTOR_KEYS = {"spike_times", "spike_electrodes"}
 _LAZY_KEYS = {"emg", "neural"}  # raw signals: row-sliced on demand, never loaded whole
 
+
+MAX_MAT_BYTES = DEFAULT_MAX_BYTES  # a v5 file's variables, as declared (8 bytes an element)
 
 # what scipy.io.loadmat raises on files that are not MATLAB v5 (some straight from its parser)
 _MAT_ERRORS = (
@@ -143,7 +152,11 @@ def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
     import h5py  # only for v7.3 files; the numeric core never needs it
 
     if h5py.is_hdf5(path):
-        with h5py.File(path, "r") as f:
+        try:
+            f = h5py.File(path, "r")
+        except OSError as exc:
+            raise ImportFormatError(f"{path.name}: not a readable MATLAB v7.3 file: {exc}") from None
+        with f:
             yield {
                 name: _h5_value(f, f[name], name)
                 for name in f
@@ -151,6 +164,13 @@ def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
             }
         return
     try:
+        # Declared sizes first: a compressed v5 file can expand far beyond its size on disk.
+        declared = sum(8 * int(np.prod(shape)) for _, shape, _ in scipy.io.whosmat(path))
+        if declared > MAX_MAT_BYTES:
+            raise ImportFormatError(
+                f"{path.name}: variables declare {declared} bytes, more than the "
+                f"{MAX_MAT_BYTES} allowed"
+            )
         data = scipy.io.loadmat(path, squeeze_me=False, chars_as_strings=True)
     except _MAT_ERRORS as exc:
         raise ImportFormatError(f"{path.name}: not a readable MATLAB file: {exc}") from None

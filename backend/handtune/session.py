@@ -259,7 +259,9 @@ def _read_arrays(archive: zipfile.ZipFile, max_bytes: int) -> dict[str, Any]:
     for key, info in members.items():
         try:
             with archive.open(info) as f:
-                values[key] = np.lib.format.read_array(f, allow_pickle=False)
+                array = np.lib.format.read_array(f, allow_pickle=False)
+            array.flags.writeable = False  # freshly read: the Session may own it without a copy
+            values[key] = array
         except Exception as exc:
             raise SessionError(f"{key}: unreadable array: {exc}") from None
     version = values.pop("format", np.asarray(FORMAT_VERSION))

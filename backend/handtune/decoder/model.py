@@ -23,9 +23,14 @@ def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, 
     """Sample indices of the given trials' segments and the (len-1,) mask of pairs that are
     consecutive in time (both samples inside one segment)."""
     segments = session.segments()[np.asarray(trials, dtype=int)]
-    index = np.concatenate([np.arange(a, b) for a, b in segments]) if len(segments) else []
-    index = np.asarray(index, dtype=np.int64)
-    return index, np.diff(index) == 1
+    if len(segments) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
+    index = np.concatenate([np.arange(a, b) for a, b in segments]).astype(np.int64)
+    # A pair is valid unless its second sample starts a segment: adjacent training trials'
+    # segments touch, but DESIGN.md keeps transitions inside one trial segment.
+    starts_segment = np.zeros(len(index), dtype=bool)
+    starts_segment[np.cumsum([b - a for a, b in segments])[:-1]] = True
+    return index, ~starts_segment[1:]
 
 
 def cued_directions(session: Session, trials: np.ndarray) -> np.ndarray:
@@ -174,9 +179,17 @@ class Decoder:
         try:
             decoder = cls(channels=int(data["channels"]))
             kalman = data["kalman"]
-            decoder.kf_ = KalmanFilter.from_matrices(
-                kalman["A"], kalman["W"], kalman["H"], kalman["Q"]
-            )
+            d, k = len(data["dof_names"]), len(data["selected_channels"])
+            matrices = [np.asarray(kalman[m], dtype=np.float64) for m in ("A", "W", "H", "Q")]
+            shapes = tuple(m.shape for m in matrices)
+            if shapes != ((d, d), (d, d), (k, d), (k, k)):
+                raise ValueError(
+                    f"decoder: Kalman matrices A, W, H, Q have shapes {shapes}; {d} DOFs and "
+                    f"{k} selected channels need {((d, d), (d, d), (k, d), (k, k))}"
+                )
+            if not all(np.all(np.isfinite(m)) for m in matrices):
+                raise ValueError("decoder: Kalman matrices must be finite")
+            decoder.kf_ = KalmanFilter.from_matrices(*matrices)
             decoder.lag_ = int(data["lag_samples"])
             decoder.rate_hz_ = float(data["rate_hz"])
             decoder.dof_names_ = tuple(data["dof_names"])
@@ -191,13 +204,13 @@ class Decoder:
             decoder.set_parameters(data["thresholds"], data["gains"])
         except (KeyError, TypeError) as exc:
             raise ValueError(f"decoder: missing or malformed field {exc}") from None
-        d, k = len(decoder.dof_names_), len(decoder.channels_)
-        if decoder.kf_.A_.shape != (d, d) or decoder.kf_.H_.shape != (k, d):
-            raise ValueError("decoder: Kalman matrices do not match dof_names / selected_channels")
+        k = len(decoder.channels_)
         if len(decoder.baseline_) != len(decoder.channel_kinds_) or (
             k and decoder.channels_.max() >= len(decoder.baseline_)
         ):
             raise ValueError("decoder: baseline / selected_channels do not match channel_kinds")
+        if decoder.cued_.shape != (len(decoder.dof_names_), 2):
+            raise ValueError(f"decoder: cued has shape {decoder.cued_.shape}, expected (D, 2)")
         return decoder
 
     @classmethod
