@@ -477,3 +477,15 @@ def test_raw_to_session_rejects_malformed_files(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(RawFormatError, match="not a .npz"):
         raw_to_session(tmp_path / "bad.npz")
+
+
+def test_raw_member_read_whole_is_size_checked(tmp_path, monkeypatch):
+    import handtune.features.raw as raw
+
+    path = tmp_path / "raw.npz"
+    np.savez_compressed(path, spike_times=np.zeros(200_000), kinematics=np.zeros((10, 1)))
+    monkeypatch.setattr(raw, "MAX_WHOLE_MEMBER_BYTES", 1_000_000)
+    with raw._NpzSource(path) as source, pytest.raises(
+        raw.RawFormatError, match="spike_times: declares 1600000 bytes"
+    ):
+        source.get("spike_times")

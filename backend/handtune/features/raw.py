@@ -54,7 +54,7 @@ from handtune.features.emg import EmgFeatures
 from handtune.features.framing import FRAME_RATE_HZ, FrameSchedule
 from handtune.features.names import feature_kinds, feature_names
 from handtune.features.neural import NeuralFeatures, split_spikes
-from handtune.session import Session, SessionError
+from handtune.session import DEFAULT_MAX_BYTES, Session, SessionError
 
 RAW_KEYS = (
     "emg",
@@ -431,6 +431,9 @@ class _MappingSource(_Source):
             yield np.asarray(value[start : start + rows])
 
 
+MAX_WHOLE_MEMBER_BYTES = DEFAULT_MAX_BYTES // 2  # a member read into memory at once
+
+
 class _NpzSource(_Source):
     """A raw ``.npz`` read member by member; 2-D C-ordered members stream row blocks."""
 
@@ -465,6 +468,13 @@ class _NpzSource(_Source):
         return self._headers[key][2]
 
     def get(self, key: str) -> np.ndarray:
+        shape, _, dtype = self._headers[key]
+        declared = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if declared > MAX_WHOLE_MEMBER_BYTES:  # streamed members never come here in C order
+            raise RawFormatError(
+                f"{key}: declares {declared} bytes, more than the {MAX_WHOLE_MEMBER_BYTES} read "
+                "whole (write signals in C order so they stream)"
+            )
         with self._zip.open(key + ".npy") as f:
             try:
                 return np.lib.format.read_array(f, allow_pickle=False)
