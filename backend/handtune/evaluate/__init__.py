@@ -20,7 +20,13 @@ from .optimize import (
     optimize_decoder,
     optimize_parameters,
 )
-from .protocol import PROTOCOLS, evaluate_decoder, evaluate_session
+from .protocol import (
+    PROTOCOLS,
+    TunedParameters,
+    evaluate_decoder,
+    evaluate_session,
+    tune_parameters,
+)
 from .scoring import TrialScorer, default_test_trials
 from .split import split_trials
 
@@ -35,6 +41,7 @@ __all__ = [
     "OptimizationResult",
     "Scores",
     "TrialScorer",
+    "TunedParameters",
     "default_test_trials",
     "evaluate_decoder",
     "evaluate_session",
@@ -47,5 +54,6 @@ __all__ = [
     "score_output",
     "split_trials",
     "trial_rmse",
+    "tune_parameters",
     "unintended_rmse",
 ]

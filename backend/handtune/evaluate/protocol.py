@@ -12,6 +12,7 @@ directions no training trial cues disabled, g = 0); OKF = the optimised paramete
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -26,7 +27,7 @@ from .optimize import (
     XATOL,
     OptimizationResult,
     Progress,
-    optimize_parameters,
+    optimize_decoder,
 )
 from .scoring import TrialScorer
 from .split import split_trials
@@ -110,6 +111,52 @@ def _rounded(values: np.ndarray) -> list[list[float]]:
     return np.round(values, 6).tolist()
 
 
+@dataclasses.dataclass(frozen=True)
+class TunedParameters:
+    """Thresholds and gains (D, 2) found for a decoder under a protocol, the search that found
+    them, and for ``nested`` the inner split of the training trials it tuned on."""
+
+    thresholds: np.ndarray
+    gains: np.ndarray
+    result: OptimizationResult
+    inner_split: dict[str, list[int]] | None = None
+
+
+def tune_parameters(
+    decoder: Decoder,
+    session: Session,
+    protocol: str = "paper",
+    *,
+    seed: int = 0,
+    window: float = HOLD_WINDOW,
+    progress: Progress | None = None,
+    **options: Any,
+) -> TunedParameters:
+    """Optimise a trained decoder's parameters under a protocol (``options``: those of
+    :func:`optimize_decoder`, e.g. ``mode``, ``intended_weight``).
+
+    ``paper``: search on the trials the decoder did not train on, the ones it is scored on (as
+    the paper did). ``nested``: fit an inner decoder on a seeded half of the training trials,
+    search on the other half, and carry the parameters over to this decoder; its test trials
+    stay untouched, so their score is honest.
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+    if protocol == "paper":
+        result = optimize_decoder(decoder, session, None, window=window, progress=progress,
+                                  **options)
+        return TunedParameters(result.thresholds, result.gains, result)
+    inner_train, inner_test = split_trials(session, seed, trials=decoder.train_trials_)
+    if len(inner_train) == 0 or len(inner_test) == 0:
+        raise ValueError("nested protocol: no movement has 2 or more training trials to split again")
+    inner = Decoder(channels=decoder.channels).fit(session, inner_train)
+    result = optimize_decoder(inner, session, inner_test, window=window, progress=progress,
+                              **options)
+    thresholds, gains = _transfer(result, inner, decoder)
+    split = {"train": inner_train.tolist(), "test": inner_test.tolist()}
+    return TunedParameters(thresholds, gains, result, split)
+
+
 def _transfer(
     result: OptimizationResult, inner: Decoder, outer: Decoder
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -164,25 +211,13 @@ def evaluate_session(
     started = time.perf_counter()
     decoder = Decoder(channels=channels).fit(session, train)
     train_s = time.perf_counter() - started
-    extra: dict[str, Any] = {}
     started = time.perf_counter()
-    if protocol == "paper":
-        scorer = TrialScorer(decoder, session, test, window=window)
-        result = optimize_parameters(scorer, **options)
-        thresholds, gains = result.thresholds, result.gains
-    else:
-        inner_train, inner_test = split_trials(session, seed, trials=train)
-        if len(inner_train) == 0 or len(inner_test) == 0:
-            raise ValueError(
-                "nested protocol: no movement has 2 or more training trials to split again"
-            )
-        inner = Decoder(channels=channels).fit(session, inner_train)
-        result = optimize_parameters(
-            TrialScorer(inner, session, inner_test, window=window), **options
-        )
-        thresholds, gains = _transfer(result, inner, decoder)
-        scorer = TrialScorer(decoder, session, test, window=window)
-        extra["inner_split"] = {"train": inner_train.tolist(), "test": inner_test.tolist()}
+    tuned = tune_parameters(decoder, session, protocol, seed=seed, window=window, **options)
+    thresholds, gains, result = tuned.thresholds, tuned.gains, tuned.result
+    scorer = TrialScorer(decoder, session, test, window=window)
+    extra: dict[str, Any] = {}
+    if tuned.inner_split is not None:
+        extra["inner_split"] = tuned.inner_split
     optimize_s = time.perf_counter() - started
     default_t, default_g = default_parameters(decoder.cued_)
     okf = scorer.scores(scorer.output(thresholds, gains))
