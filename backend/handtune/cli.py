@@ -205,17 +205,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def _write_atomically(path: Path, text: str) -> None:
-    import os
-    import tempfile
+    from .files import write_atomic
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda f: f.write(text.encode()))
 
 
 def _cmd_optimize(args: argparse.Namespace) -> None:

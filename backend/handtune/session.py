@@ -10,12 +10,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .files import write_atomic
 
 DOF_NAMES: tuple[str, ...] = (
     "thumb_flex",
@@ -189,15 +190,7 @@ class Session:
             arrays["channel_names"] = np.asarray(self.channel_names, dtype=str)
         if self.trial_movements is not None:
             arrays["trial_movements"] = np.asarray(self.trial_movements, dtype=str)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(path, lambda f: np.savez(f, **arrays))
 
 
 def load_session(path: str | os.PathLike[str], *, max_bytes: int = DEFAULT_MAX_BYTES) -> Session:
