@@ -429,3 +429,145 @@ def test_unexpected_error_is_a_json_500(server, monkeypatch):
     assert r.status_code == 500
     assert r.json() == {"error": "internal_error",
                         "detail": "GET /api/sessions: RuntimeError: the disk vanished"}
+
+
+# -- review fixes: logs, cross-origin cookies, health, the event loop, the quick pool ----------
+def test_token_is_redacted_from_uvicorns_websocket_log(caplog):
+    import logging
+
+    from handtune.api.server import redact_access_log
+
+    redact_access_log()
+    redact_access_log()  # idempotent
+    log = logging.getLogger("uvicorn.error")
+    assert sum(type(f).__name__ == "RedactTokens" for f in log.filters) == 1
+    with caplog.at_level(logging.INFO, logger="uvicorn.error"):
+        # What uvicorn's WebSocket protocol logs at info for every handshake.
+        log.info('%s - "WebSocket %s" %s', "127.0.0.1:5000", "/api/live/ws?token=s3cret&x=1",
+                 "[accepted]")
+        log.info("connection to /api/live/ws?token=s3cret open")
+    text = "\n".join(r.getMessage() for r in caplog.records)
+    assert "s3cret" not in text and text.count("token=<redacted>") == 2 and "&x=1" in text
+
+
+def test_cookie_alone_needs_the_own_origin_for_unsafe_methods(tmp_path):
+    with serve_in_thread(_settings(tmp_path / "data")) as running:
+        own = running.url  # http://127.0.0.1:<port>
+        other = own.rsplit(":", 1)[0] + ":1"  # same host, another port: "same-site"
+        with httpx.Client(base_url=running.url,
+                          cookies={"handtune_token": running.token}) as c:
+            assert c.get("/api/sessions").status_code == 200  # a GET needs no Origin
+            for headers in ({}, {"Origin": other}, {"Origin": "null"}):
+                r = c.delete("/api/sessions/nope", headers=headers)
+                assert r.status_code == 403, (headers, r.text)
+                assert r.json()["error"] == "forbidden"
+                assert r.json()["detail"].startswith("cross-origin request refused: Origin ")
+                assert f"does not match {own}" in r.json()["detail"]
+            r = c.post("/api/sessions/simulate", headers={"Origin": other},
+                       json={"preset": "amputee-emg"})
+            assert r.status_code == 403
+            # The dashboard's own origin (what fetch sends): through to the route.
+            assert c.delete("/api/sessions/nope", headers={"Origin": own}).status_code == 404
+            assert c.delete("/api/sessions/nope",
+                            headers={"Origin": own.upper().replace("HTTP", "http")}
+                            ).status_code == 404
+        with httpx.Client(base_url=running.url) as c:  # scripts: bearer or ?token=, no Origin
+            assert c.delete("/api/sessions/nope", headers=running.headers).status_code == 404
+            assert c.delete("/api/sessions/nope", headers={**running.headers, "Origin": other}
+                            ).status_code == 404
+            assert c.delete("/api/sessions/nope",
+                            params={"token": running.token}).status_code == 404
+
+
+def test_health_counts_only_with_the_token(tmp_path):
+    with serve_in_thread(_settings(tmp_path / "data")) as running:
+        with httpx.Client(base_url=running.url) as c:
+            public = c.get("/api/health").json()
+            assert set(public) == {"status", "version"} and public["status"] == "ok"
+            wrong = c.get("/api/health", headers={"Authorization": "Bearer nope"})
+            assert wrong.status_code == 200 and set(wrong.json()) == {"status", "version"}
+            full = c.get("/api/health", headers=running.headers).json()
+            assert full == {**public, "sessions": 0, "decoders": 0, "jobs_running": 0}
+            c.cookies.set("handtune_token", running.token)
+            assert c.get("/api/health").json()["sessions"] == 0
+
+
+def _on_event_loop() -> bool:
+    import asyncio
+
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        return False
+    return True
+
+
+def test_store_calls_and_big_json_stay_off_the_event_loop(server, session_bytes, monkeypatch):
+    from handtune.api.routes import decoders as decoder_routes
+
+    running, c = server
+    store = running.app.state.store
+    s = upload(c, session_bytes).json()
+    d = train(c, s["id"], channels=8)
+    calls: list[tuple[str, bool]] = []
+
+    def spy(owner, name):
+        original = getattr(owner, name)
+
+        def wrapped(*args, **kwargs):
+            if name != "loads" or len(args[0]) > 10_000:  # the document, not small bodies
+                calls.append((name, _on_event_loop()))
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(owner, name, wrapped)
+
+    for name in ("decoder_model", "list_jobs", "update_params"):
+        spy(store, name)
+    spy(decoder_routes.json, "loads")
+    assert c.get(f"/api/decoders/{d['id']}/evaluation",
+                 params={"params": "default", "max_points": 50}).status_code == 200
+    assert c.get(f"/api/decoders/{d['id']}/evaluation",
+                 params={"params": "optimal"}).status_code == 409
+    r = c.patch(f"/api/decoders/{d['id']}/params/thumb_flex", json={"threshold": {"pos": 0.3}})
+    assert r.status_code == 200, r.text
+    current = c.get(f"/api/decoders/{d['id']}/params").json()
+    r = c.put(f"/api/decoders/{d['id']}/params", json={"dofs": current["dofs"]},
+              headers={"If-Match": str(current["version"])})
+    assert r.status_code == 200, r.text
+    exported = c.get(f"/api/decoders/{d['id']}/export").content
+    r = c.post("/api/decoders/import", content=exported,
+               headers={"Content-Type": "application/json"})
+    assert r.status_code == 201, r.text
+    names = {name for name, _ in calls}
+    assert {"decoder_model", "list_jobs", "update_params", "loads"} <= names
+    assert [name for name, on_loop in calls if on_loop] == []
+
+
+def test_quick_calls_do_not_wait_behind_a_long_job(tmp_path, session_bytes, monkeypatch):
+    from handtune.api import work
+
+    release = threading.Event()
+    started = threading.Event()
+
+    def slow_train(progress, *args):
+        started.set()
+        release.wait(60)
+        raise ValueError("stopped by the test")
+
+    monkeypatch.setattr(work, "train", slow_train)
+    with serve_in_thread(_settings(tmp_path / "data", job_workers=1)) as running, \
+            httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
+        try:
+            s = upload(c, session_bytes).json()
+            job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8}).json()
+            assert started.wait(30)
+            # The only job worker is busy: a quick call must still be served, now.
+            r = c.post("/api/sessions/simulate",
+                       json={"preset": "amputee-emg", "seed": 1, "trials": 1, "hold_s": 1.0},
+                       timeout=30)
+            assert r.status_code == 201, r.text
+            assert c.get(f"/api/jobs/{job['id']}").json()["state"] == "running"
+        finally:
+            release.set()
+        assert wait_job(c, job["id"])["state"] == "failed"
+        assert running.app.state.jobs._last_write == {}  # the ended job's entry is gone

@@ -128,10 +128,14 @@ def test_fresh_clone_serves_with_the_readme_command_alone(tmp_path):
     try:
         health = wait_healthy(f"http://127.0.0.1:{port}", process, 600)
         assert health["status"] == "ok"
+        # The counts need the token, which the server made in the clone's data directory.
+        token = (clone / "sessions" / "token").read_text().strip()
+        auth = {"Authorization": f"Bearer {token}"}
+        health = httpx.get(f"http://127.0.0.1:{port}/api/health", headers=auth).json()
         deadline = time.monotonic() + 120  # the demo decoder trains in the background
         while health["decoders"] < 1 and time.monotonic() < deadline:
             time.sleep(1)
-            health = httpx.get(f"http://127.0.0.1:{port}/api/health").json()
+            health = httpx.get(f"http://127.0.0.1:{port}/api/health", headers=auth).json()
         assert health["sessions"] >= 1 and health["decoders"] >= 1
         assert (clone / ".venv" / "bin" / "handtune").exists()
         assert (clone / "sessions" / "token").exists()

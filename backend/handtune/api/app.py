@@ -116,7 +116,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = Store(settings.data_dir)
-        runner = JobRunner(store, workers=settings.job_workers, executor=settings.job_executor)
+        runner = JobRunner(store, workers=settings.job_workers, executor=settings.job_executor,
+                           quick_workers=settings.quick_workers)
         app.state.store = store
         app.state.jobs = runner
         app.state.param_listeners = store.param_listeners

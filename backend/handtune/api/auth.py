@@ -5,6 +5,13 @@ A request is let in with ``Authorization: Bearer <token>``, with the ``handtune_
 cookie, or with ``?token=<token>``; the query form also sets that cookie (HttpOnly,
 SameSite=Strict) so that the page's own API calls carry it. A page address with ``?token=``
 is redirected to the same address without it, so the token does not stay in the address bar.
+
+SameSite ignores ports: a page served from another port of the same host (another local
+app) is "same-site", so the browser sends it our cookie. A state-changing request (POST,
+PUT, PATCH, DELETE) authenticated by the cookie alone must therefore carry an ``Origin``
+equal to the server's own (``scheme://host[:port]`` from the ``Host`` header), else 403;
+browsers send ``Origin`` on every same-origin fetch / XMLHttpRequest that is not a GET.
+Requests with the bearer header or ``?token=`` are exempt (a script, not a browser).
 """
 
 from __future__ import annotations
@@ -66,6 +73,26 @@ def presented_token(headers: Mapping[str, str], query: Mapping[str, str],
     return cookies.get(COOKIE) or None
 
 
+UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+_DEFAULT_PORTS = {"http": "80", "https": "443"}
+
+
+def own_origin(scheme: str, host: str) -> str:
+    """``scheme://host[:port]`` as a browser writes it in ``Origin`` (lower case, default
+    port left out); ``ws``/``wss`` count as ``http``/``https``."""
+    scheme = {"ws": "http", "wss": "https"}.get(scheme.lower(), scheme.lower())
+    host = host.strip().lower()
+    default = _DEFAULT_PORTS.get(scheme)
+    if default is not None and host.endswith(f":{default}") and not host.endswith("]"):
+        host = host[: -len(default) - 1]
+    return f"{scheme}://{host}"
+
+
+def normal_origin(origin: str) -> str:
+    scheme, sep, rest = origin.strip().partition("://")
+    return own_origin(scheme, rest.rstrip("/")) if sep else origin.strip().lower()
+
+
 def token_ok(expected: str, presented: str | None) -> bool:
     return presented is not None and secrets.compare_digest(
         presented.encode(), expected.encode()
@@ -110,6 +137,27 @@ class TokenMiddleware:
         ok = token_ok(self.token, presented)
         path = scope["path"]
         via_query = ok and conn.query_params.get("token") == presented
+        via_cookie_only = (ok and not via_query
+                           and presented_token(conn.headers, {}, {}) is None)
+        # A WebSocket handshake is a GET, but cross-site WebSocket hijacking reads the live
+        # stream with the cookie: browsers always send Origin there, so check it too.
+        if via_cookie_only and (scope["type"] == "websocket"
+                                or scope["method"].upper() in UNSAFE_METHODS):
+            origin = conn.headers.get("origin")
+            expected = own_origin(scope.get("scheme", "http"), conn.headers.get("host", ""))
+            if origin is None or normal_origin(origin) != expected:
+                if scope["type"] == "websocket":
+                    await send({"type": "websocket.close", "code": 4403,
+                                "reason": "cross-origin request refused"})
+                    return
+                response = error_response(
+                    403, f"cross-origin request refused: Origin {origin or '(none)'} does not "
+                    f"match {expected}; a request authenticated by the cookie alone must come "
+                    "from the dashboard's own origin (scripts: send 'Authorization: Bearer "
+                    "<token>')",
+                )
+                await response(scope, receive, send)
+                return
         if not ok and not is_public(path):
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 4401, "reason": "unauthorized"})

@@ -31,19 +31,25 @@ _STOP = "stop"  # a string: it must survive the trip through a multiprocessing q
 
 
 class JobRunner:
-    """Runs jobs and quick calls in a pool of ``workers`` processes (``executor="process"``)
-    or threads (``"thread"``). ``start`` and ``stop`` belong to the app's lifespan."""
+    """Runs jobs in a pool of ``workers`` processes (``executor="process"``) or threads
+    (``"thread"``), and quick calls (an evaluation, a simulation, an import) in a second pool
+    of ``quick_workers``, so that they never queue behind an optimisation of minutes.
+    ``start`` and ``stop`` belong to the app's lifespan."""
 
-    def __init__(self, store: Store, *, workers: int = 2, executor: str = "process"):
+    def __init__(self, store: Store, *, workers: int = 2, executor: str = "process",
+                 quick_workers: int = 1):
         self.store = store
         self.workers = workers
+        self.quick_workers = quick_workers
         self.kind = executor
-        self._executor: cf.Executor | None = None
+        self._executor: cf.Executor | None = None  # jobs
+        self._quick: cf.Executor | None = None  # quick calls
         self._queue: Any = None
         self._reader: threading.Thread | None = None
         self._lock = threading.Lock()
+        # Last progress write per unfinished job (throttling); an entry lives from submit to
+        # the job's end.
         self._last_write: dict[str, float] = {}
-        self._futures: dict[str, cf.Future] = {}
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -56,28 +62,33 @@ class JobRunner:
             self._queue = context.Queue()
         else:
             self._queue = queue.Queue()
-        self._executor = self._make_executor()
+        self._executor = self._make_executor(self.workers, "job")
+        self._quick = self._make_executor(self.quick_workers, "quick")
         self._reader = threading.Thread(target=self._read_progress, name="job-progress",
                                         daemon=True)
         self._reader.start()
         if self.kind == "process":  # spawn and warm the workers now, not on the first job
             for _ in range(self.workers):
                 self._executor.submit(work.warm_up)
+            for _ in range(self.quick_workers):
+                self._quick.submit(work.warm_up)
 
-    def _make_executor(self) -> cf.Executor:
+    def _make_executor(self, workers: int, name: str) -> cf.Executor:
         if self.kind == "process":
             return cf.ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn"),
+                workers, mp_context=multiprocessing.get_context("spawn"),
                 initializer=work.init_worker, initargs=(self._queue,),
             )
-        return cf.ThreadPoolExecutor(self.workers, thread_name_prefix="job")
+        return cf.ThreadPoolExecutor(workers, thread_name_prefix=name)
 
     def stop(self) -> None:
         """Stop at once: queued jobs are cancelled, running worker processes terminated (the
         store marks both failed when it closes)."""
-        executor, self._executor = self._executor, None
-        if executor is not None:
-            processes = list(getattr(executor, "_processes", {}).values())
+        with self._lock:
+            pools = [p for p in (self._executor, self._quick) if p is not None]
+            self._executor = self._quick = None
+        for executor in pools:
+            processes = list((getattr(executor, "_processes", None) or {}).values())
             executor.shutdown(wait=False, cancel_futures=True)
             for process in processes:
                 if process.is_alive():
@@ -94,21 +105,30 @@ class JobRunner:
             self._queue.join_thread()
 
     def processes(self) -> list[Any]:
-        """The worker processes (empty for threads); tests kill one to simulate a crash."""
-        return list(getattr(self._executor, "_processes", {}).values())
+        """The job pool's worker processes (empty for threads); tests kill one to simulate a
+        crash."""
+        return list((getattr(self._executor, "_processes", None) or {}).values())
 
-    def _submit(self, fn: Callable[..., Any], *args: Any) -> cf.Future:
+    def quick_processes(self) -> list[Any]:
+        """The quick-call pool's worker processes (empty for threads)."""
+        return list((getattr(self._quick, "_processes", None) or {}).values())
+
+    def _submit(self, fn: Callable[..., Any], *args: Any, quick: bool = False) -> cf.Future:
         with self._lock:
-            if self._executor is None:
+            executor = self._quick if quick else self._executor
+            if executor is None:
                 raise RuntimeError("the job runner is not started")
             try:
-                return self._executor.submit(fn, *args)
+                return executor.submit(fn, *args)
             except BrokenProcessPool:
                 # A worker died (killed, out of memory): start a fresh pool for new work.
-                log.warning("job pool was broken; starting a new one")
-                self._executor.shutdown(wait=False, cancel_futures=True)
-                self._executor = self._make_executor()
-                return self._executor.submit(fn, *args)
+                log.warning("%s pool was broken; starting a new one", "quick" if quick else "job")
+                executor.shutdown(wait=False, cancel_futures=True)
+                if quick:
+                    executor = self._quick = self._make_executor(self.quick_workers, "quick")
+                else:
+                    executor = self._executor = self._make_executor(self.workers, "job")
+                return executor.submit(fn, *args)
 
     # -- jobs ------------------------------------------------------------------------------
     def submit(
@@ -119,11 +139,18 @@ class JobRunner:
         ``on_done(value)`` stores what it made (and finishes the job), or the value becomes
         the job's result. Any exception fails the job with its message."""
         local_queue = self._queue if self.kind == "thread" else None
-        future = self._submit(work.run_job, job_id, fn, args, local_queue)
-        self._futures[job_id] = future
+        with self._lock:
+            self._last_write[job_id] = 0.0
+        try:
+            future = self._submit(work.run_job, job_id, fn, args, local_queue)
+        except BaseException:
+            with self._lock:
+                self._last_write.pop(job_id, None)
+            raise
 
         def finished(f: cf.Future) -> None:
-            self._futures.pop(job_id, None)
+            with self._lock:
+                self._last_write.pop(job_id, None)
             if self._executor is None:  # stopped meanwhile: the store marked the job failed
                 return
             try:
@@ -142,8 +169,9 @@ class JobRunner:
         future.add_done_callback(finished)
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """Await ``fn(*args)`` run in a worker (a quick computation, e.g. an evaluation)."""
-        return await asyncio.wrap_future(self._submit(fn, *args))
+        """Await ``fn(*args)`` run in the quick pool (an evaluation, a simulation, an import),
+        not behind the jobs."""
+        return await asyncio.wrap_future(self._submit(fn, *args, quick=True))
 
     def _read_progress(self) -> None:
         while True:
@@ -153,11 +181,14 @@ class JobRunner:
             try:
                 job_id, state, progress, text = message
                 now = time.monotonic()
-                if state == "running" and progress is not None and text is not None:
-                    last = self._last_write.get(job_id, 0.0)
-                    if now - last < PROGRESS_INTERVAL_S and progress < 1.0:
+                with self._lock:
+                    last = self._last_write.get(job_id)
+                    if last is None:  # the job has ended: a late message changes nothing
                         continue
-                self._last_write[job_id] = now
+                    if (state == "running" and progress is not None and text is not None
+                            and now - last < PROGRESS_INTERVAL_S and progress < 1.0):
+                        continue
+                    self._last_write[job_id] = now
                 self.store.update_job(job_id, state=state, progress=progress, message=text)
             except Exception:
                 log.exception("could not record job progress %r", message)

@@ -241,8 +241,10 @@ class AuditCheck(BaseModel):
 
 
 class Health(BaseModel):
+    """Without the token only ``status`` and ``version``; with it also the counts."""
+
     status: Literal["ok"]
     version: str
-    sessions: int
-    decoders: int
-    jobs_running: int
+    sessions: int | None = Field(None, description="only with the token")
+    decoders: int | None = Field(None, description="only with the token")
+    jobs_running: int | None = Field(None, description="only with the token")

@@ -20,21 +20,32 @@ from .settings import Settings
 
 
 class RedactTokens(logging.Filter):
-    """Keeps ``?token=...`` out of the access log."""
+    """Keeps ``?token=...`` out of uvicorn's logs: the access log (``uvicorn.access``) and
+    ``uvicorn.error``, which logs every WebSocket handshake with its path at info."""
 
     _pattern = re.compile(r"token=[^&\s\"']+")
 
+    def _redact(self, value: object) -> object:
+        return self._pattern.sub("token=<redacted>", value) if isinstance(value, str) else value
+
     def filter(self, record: logging.LogRecord) -> bool:
-        if record.args:
-            record.args = tuple(
-                self._pattern.sub("token=<redacted>", a) if isinstance(a, str) else a
-                for a in record.args
-            )
+        record.msg = self._redact(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(self._redact(a) for a in record.args)
+        elif isinstance(record.args, dict):
+            record.args = {k: self._redact(v) for k, v in record.args.items()}
         return True
 
 
+REDACTED_LOGGERS = ("uvicorn.access", "uvicorn.error")
+
+
 def redact_access_log() -> None:
-    logging.getLogger("uvicorn.access").addFilter(RedactTokens())
+    """Attach :class:`RedactTokens` to uvicorn's loggers (once each)."""
+    for name in REDACTED_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactTokens) for f in logger.filters):
+            logger.addFilter(RedactTokens())
 
 
 def free_port(host: str = "127.0.0.1") -> int:

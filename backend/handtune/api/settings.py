@@ -28,6 +28,9 @@ class Settings:
         job_workers: worker processes (or threads) for jobs and evaluations; 1 by default
             (a 2-core clinic server: one core for the API and the live loop, one for jobs;
             each worker holds ~120 MB of numeric libraries plus the session it works on).
+        quick_workers: worker processes (or threads) of the second pool, for quick calls
+            (evaluations, simulations, imports) so that they never wait behind a long job;
+            1 by default (one more process of ~120 MB plus the session it works on).
         job_executor: ``"process"`` (default: numeric work never holds the server's GIL) or
             ``"thread"`` (tests).
         frontend_dir: the dashboard served at ``/`` (default ``$HANDTUNE_FRONTEND_DIR`` or
@@ -43,6 +46,7 @@ class Settings:
     token: str | None = None
     demo: bool = False
     job_workers: int = 1
+    quick_workers: int = 1
     job_executor: Literal["process", "thread"] = "process"
     frontend_dir: Path | None = dataclasses.field(default_factory=_default_frontend)
     live: bool = True
@@ -55,5 +59,7 @@ class Settings:
             raise ValueError(f"upload_max_bytes: expected >= 1, got {self.upload_max_bytes}")
         if self.job_workers < 1:
             raise ValueError(f"job_workers: expected >= 1, got {self.job_workers}")
+        if self.quick_workers < 1:
+            raise ValueError(f"quick_workers: expected >= 1, got {self.quick_workers}")
         if self.job_executor not in ("process", "thread"):
             raise ValueError(f"job_executor: expected 'process' or 'thread', got {self.job_executor!r}")

@@ -36,6 +36,15 @@ def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
 
 
+def _stale(new: object, current: object) -> bool:
+    """Whether stored version ``new`` is not newer than the loop's ``current`` (labels that
+    are not stored versions, e.g. ``"kf"``, are never stale)."""
+    def is_version(v: object) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    return is_version(new) and is_version(current) and new <= current
+
+
 @dataclasses.dataclass
 class _Running:
     decoder_id: str
@@ -88,6 +97,7 @@ class LiveService:
         self._last_stopped: _Running | None = None
         self._tasks: dict[str, _Task] = {}
         self._lock = threading.RLock()  # start / stop / task bookkeeping, never per tick
+        self._params_lock = threading.Lock()  # parameter swaps of the running loop
 
     @property
     def viewer_url(self) -> str | None:
@@ -155,13 +165,20 @@ class LiveService:
 
     def params_changed(self, decoder_id: str, params: LiveParams) -> bool:
         """The store's listener: a committed parameter change of the running decoder swaps
-        the loop's parameters (taking effect on its next tick). Returns whether it applied."""
-        running = self._running
-        if running is None or running.decoder_id != decoder_id:
-            return False
-        old = running.loop.params
-        running.loop.set_params(params.with_(top_speed=old.top_speed))
-        return True
+        the loop's parameters (taking effect on its next tick). Returns whether it applied.
+
+        Listeners run after the commit, outside the store's lock, in the threads of the
+        requests that made the changes, so version 7's call can arrive after version 8's: a
+        snapshot whose (integer) version is not newer than the loop's is ignored."""
+        with self._params_lock:  # the check and the swap as one step
+            running = self._running
+            if running is None or running.decoder_id != decoder_id:
+                return False
+            old = running.loop.params
+            if _stale(params.version, old.version):
+                return False
+            running.loop.set_params(params.with_(top_speed=old.top_speed))
+            return True
 
     @property
     def running_decoder(self) -> str | None:
@@ -289,12 +306,6 @@ class LiveService:
         if task.state == "running" and not task.run.done.is_set():
             task.state, task.error = "failed", loop.status().error or "the task did not finish"
         self._finish(task)
-
-    def wait_task(self, task_id: str, timeout: float | None = None) -> dict[str, Any]:
-        task = self._get_task(task_id)
-        if task.thread is not None:
-            task.thread.join(timeout)
-        return self.task(task_id)
 
     def _get_task(self, task_id: str) -> _Task:
         task = self._tasks.get(task_id)

@@ -79,6 +79,16 @@ def export_decoder(decoder_id: str, store: StoreDep) -> JSONResponse:
         "Content-Disposition": f'attachment; filename="{decoder_id}.json"'})
 
 
+def _parse_import(body: bytes) -> tuple[Any, Decoder, Any]:
+    """Parse (up to :data:`IMPORT_MAX_BYTES` of JSON: in a thread, not on the event loop)
+    and validate an imported decoder document."""
+    try:
+        data = json.loads(body)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ApiError(422, f"body: not valid JSON ({exc})") from None
+    return (data, *_validate_import(data))
+
+
 def _validate_import(data: Any) -> tuple[Decoder, Any]:
     try:
         decoder = Decoder.from_dict(data)
@@ -131,26 +141,22 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
         if size > IMPORT_MAX_BYTES:
             raise ApiError(413, f"body: more than {IMPORT_MAX_BYTES} bytes")
         chunks.append(chunk)
-    try:
-        data = json.loads(b"".join(chunks))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ApiError(422, f"body: not valid JSON ({exc})") from None
-    decoder, params = await anyio.to_thread.run_sync(_validate_import, data)
-    session_id = data.get("session") if isinstance(data.get("session"), str) else None
-    test = None
-    if session_id is not None:
-        try:
-            session = store.get_session(session_id)
-            if session["n_channels"] != len(decoder.baseline_) or tuple(
-                session["dof_names"]) != tuple(decoder.dof_names_):
+    def add() -> dict:  # parse, validate, link and store: all off the event loop
+        data, decoder, params = _parse_import(b"".join(chunks))
+        session_id = data.get("session") if isinstance(data.get("session"), str) else None
+        test = None
+        if session_id is not None:
+            try:
+                session = store.get_session(session_id)
+                if session["n_channels"] != len(decoder.baseline_) or tuple(
+                    session["dof_names"]) != tuple(decoder.dof_names_):
+                    session_id = None
+                else:
+                    test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)
+            except LookupError:
                 session_id = None
-            else:
-                test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)
-        except LookupError:
-            session_id = None
-    info = work.decoder_info(decoder, seed=None, protocol="paper", test=test, origin="imported")
-
-    def add() -> dict:
+        info = work.decoder_info(decoder, seed=None, protocol="paper", test=test,
+                                 origin="imported")
         return store.add_decoder(decoder, info, session_id=session_id, params=params,
                                  actor=actor.name, source=actor.source)
 

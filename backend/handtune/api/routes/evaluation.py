@@ -6,6 +6,7 @@ import collections
 import threading
 from typing import Annotated, Any, Literal
 
+import anyio
 import numpy as np
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse
@@ -106,19 +107,10 @@ def _cache(request: Request) -> _Cache:
     return state.evaluation_cache
 
 
-@router.get("/api/decoders/{decoder_id}/evaluation")
-async def evaluation(
-    decoder_id: str,
-    request: Request,
-    store: StoreDep,
-    jobs: JobsDep,
-    params: Annotated[Literal["current", "default", "optimal"], Query(
-        description="which parameters to score as 'current'")] = "current",
-    max_points: Annotated[int, Query(ge=10, le=20000)] = 1000,
-) -> JSONResponse:
-    """KF, MKF and the chosen parameters' metrics on the decoder's test trials, with
-    downsampled output-vs-cue traces per DOF (``handtune.evaluate.evaluate_decoder``).
-    ``optimal`` is the latest finished optimisation job's result (409 when there is none)."""
+def _evaluation_inputs(store: Store, decoder_id: str, params: str
+                       ) -> tuple[str, str, np.ndarray, np.ndarray, int | None]:
+    """The files and the parameters to score (store reads and a decoder load: in a thread,
+    not on the event loop)."""
     _, session_path, decoder_path = _inputs(store, decoder_id)
     version = None
     if params == "current":
@@ -134,6 +126,24 @@ async def evaluation(
                                 f"POST /api/decoders/{decoder_id}/optimize first")
         thresholds = np.asarray(done[0]["result"]["thresholds"], dtype=float)
         gains = np.asarray(done[0]["result"]["gains"], dtype=float)
+    return session_path, decoder_path, thresholds, gains, version
+
+
+@router.get("/api/decoders/{decoder_id}/evaluation")
+async def evaluation(
+    decoder_id: str,
+    request: Request,
+    store: StoreDep,
+    jobs: JobsDep,
+    params: Annotated[Literal["current", "default", "optimal"], Query(
+        description="which parameters to score as 'current'")] = "current",
+    max_points: Annotated[int, Query(ge=10, le=20000)] = 1000,
+) -> JSONResponse:
+    """KF, MKF and the chosen parameters' metrics on the decoder's test trials, with
+    downsampled output-vs-cue traces per DOF (``handtune.evaluate.evaluate_decoder``).
+    ``optimal`` is the latest finished optimisation job's result (409 when there is none)."""
+    session_path, decoder_path, thresholds, gains, version = await anyio.to_thread.run_sync(
+        _evaluation_inputs, store, decoder_id, params)
     key = (decoder_id, thresholds.tobytes(), gains.tobytes(), max_points)
     cache = _cache(request)
     result = cache.get(key)

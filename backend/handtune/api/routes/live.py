@@ -6,18 +6,22 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import secrets
+import typing
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, FastAPI, Request, WebSocket
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, create_model
 
 from ...decoder import Decoder, default_parameters
 from ...live import (
+    FaultCounts,
     LiveError,
     LiveParams,
     LiveService,
+    LoopStats,
     LslSource,
     ReplaySource,
     SimulatorSource,
@@ -94,27 +98,20 @@ class TickOut(BaseModel):
     target: list[float] | None
 
 
-class TickStats(BaseModel):
-    count: int
-    late: int
-    dropped: int
-    cost_mean_ms: float | None
-    cost_p99_ms: float | None
-    cost_max_ms: float | None
-    period_mean_ms: float | None
-    jitter_p99_ms: float | None
-    lateness_p99_ms: float | None
+def _fields(cls: type, *, rename: dict[str, str] | None = None,
+            extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A dataclass's fields as ``create_model`` field definitions (all required)."""
+    hints = typing.get_type_hints(cls)
+    rename = rename or {}
+    out = {rename.get(f.name, f.name): (hints[f.name], ...) for f in dataclasses.fields(cls)}
+    return {**out, **(extra or {})}
 
 
-class Faults(BaseModel):
-    nonfinite_frames: int
-    wrong_length_frames: int
-    silent_ticks: int
-    stalls: int
-    source_errors: int
-    nonfinite_commands: int
-    sink_errors: int
-    lsl_dropped_frames: int
+# The ``ticks`` and ``faults`` of GET /api/live: derived from the loop's dataclasses (the
+# status renames ``ticks`` to ``count`` and adds two counters the loop does not own).
+TickStats = create_model("TickStats", **_fields(LoopStats, rename={"ticks": "count"}))
+Faults = create_model("Faults", **_fields(FaultCounts, extra={
+    "sink_errors": (int, ...), "lsl_dropped_frames": (int, ...)}))
 
 
 class LiveOut(BaseModel):
@@ -358,14 +355,20 @@ async def live_ws(websocket: WebSocket) -> None:
 
 def _condition_params(name: str, decoder_id: str, decoder: Decoder, current: LiveParams,
                       store: Store) -> LiveParams:
+    """The parameters of one task condition. ``kf`` and ``mkf`` are reference filters and
+    take nothing from the clinician's settings: ``kf`` is the unmodified filter output with
+    position control (:meth:`LiveParams.kalman`); ``mkf`` the paper's defaults (threshold
+    0.2, gain 1 on the directions the decoder was trained on, 0 elsewhere) with position
+    control. ``current`` and ``v<n>`` are stored versions with their own modes (velocity
+    DOFs integrate at the loop's top speed)."""
     d = len(decoder.dof_names_)
     if name == "current":
         return current
     if name == "kf":
-        return current.with_(thresholds=[[0.0, 0.0]] * d, gains=[[1.0, 1.0]] * d, version="kf")
+        return LiveParams.kalman(d, version="kf")
     if name == "mkf":
         thresholds, gains = default_parameters(decoder.cued_)
-        return current.with_(thresholds=thresholds, gains=gains, version="mkf")
+        return LiveParams.build(thresholds, gains, version="mkf")
     if name.startswith("v") and name[1:].isdigit():
         return live_params(store.params(decoder_id, int(name[1:])), current.top_speed)
     raise ApiError(422, f"conditions: unknown condition {name!r} (expected 'kf', 'mkf', "
@@ -393,7 +396,11 @@ def _movements(body: TaskRequest, decoder: Decoder) -> tuple[tuple[str, tuple[fl
 @router.post("/api/live/task", response_model=TaskOut, status_code=202)
 def start_task(body: TaskRequest, request: Request, store: StoreDep) -> dict[str, Any]:
     """Run a hand-matching task: the conditions in blocks, randomised and counterbalanced,
-    blinded. Real time uses the running loop (or starts one with ``source``, default the
+    blinded. Conditions: ``kf`` the unmodified Kalman filter (thresholds 0, gains 1,
+    position control on every DOF, whatever the clinician set); ``mkf`` the default
+    modification (threshold 0.2 and gain 1 on trained directions, position control);
+    ``current`` and ``v<n>`` stored parameter versions with their own position / velocity
+    modes. Real time uses the running loop (or starts one with ``source``, default the
     simulator); ``clock: "virtual"`` runs a private simulated-time loop."""
     live = _live(request)
     running = live.running_decoder

@@ -3,8 +3,10 @@ apply an optimiser result. Every change is a new version with one audit row per 
 
 from __future__ import annotations
 
+import functools
 from typing import Annotated
 
+import anyio
 from fastapi import APIRouter, Header
 from fastapi.responses import JSONResponse
 
@@ -14,9 +16,11 @@ from ..errors import ApiError
 from ..schemas import ApplyResult, DofPatch, HistoryEntry, Params, ParamsPut, Revert
 
 router = APIRouter(tags=["params"])
-# get/put/patch are ``async``: a parameter change is one short SQLite transaction (~0.3 ms),
-# cheaper run on the event loop than handed to the thread pool and back; they are the
-# latency-critical calls of a slider being dragged.
+# get/put/patch are ``async`` (a slider being dragged is the latency-critical path): GET reads
+# the store's cache on the event loop; PUT/PATCH hand only their write to a thread. The write
+# is a BEGIN IMMEDIATE transaction that may wait up to the busy timeout (10 s) for another
+# process, or for the shared connection's lock held by a long write of another request: on
+# the loop that wait would stall every request and WebSocket. The hop costs ~0.1 ms.
 
 IfMatch = Annotated[str | None, Header(description="the version the change is based on")]
 
@@ -60,8 +64,9 @@ async def put_params(decoder_id: str, body: ParamsPut, store: StoreDep, actor: A
     def change(current: ParamSet) -> ParamSet:
         return params_from_dicts(current.version, dofs, current.names)
 
-    new, _ = store.update_params(decoder_id, change, expected_version=expected,
-                                 actor=actor.name, source=actor.source, reason=body.reason)
+    new, _ = await anyio.to_thread.run_sync(functools.partial(
+        store.update_params, decoder_id, change, expected_version=expected,
+        actor=actor.name, source=actor.source, reason=body.reason))
     return _answer(new)
 
 
@@ -77,8 +82,9 @@ async def patch_dof(decoder_id: str, dof: str, body: DofPatch, store: StoreDep, 
     def change(current: ParamSet) -> ParamSet:
         return patched(current, dof, changes, current.version)
 
-    new, _ = store.update_params(decoder_id, change, expected_version=parse_if_match(if_match),
-                                 actor=actor.name, source=actor.source, reason=body.reason)
+    new, _ = await anyio.to_thread.run_sync(functools.partial(
+        store.update_params, decoder_id, change, expected_version=parse_if_match(if_match),
+        actor=actor.name, source=actor.source, reason=body.reason))
     return _answer(new)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import zipfile
@@ -13,7 +14,7 @@ import anyio
 import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 
-from ...session import Session, load_session
+from ...session import load_session
 from ...store import session_summary
 from .. import work
 from ..deps import JobsDep, SettingsDep, StoreDep
@@ -73,10 +74,6 @@ def detect_format(path: Path, filename: str, requested: str) -> list[str]:
                         f"importers read (.mat, raw .npz); pass ?format= one of {FORMATS[1:]}")
 
 
-def validate_session_file(path: Path, max_bytes: int) -> Session:
-    return load_session(path, max_bytes=max_bytes)
-
-
 @router.post("/api/sessions", status_code=201, response_model=SessionOut,
              openapi_extra=UPLOAD_BODY,
              responses={413: {"description": "too large"}, 415: {"description": "not multipart"}})
@@ -99,9 +96,8 @@ async def upload_session(
         upload = dataclasses.replace(upload, path=named)
         formats = detect_format(upload.path, upload.filename, format)
         if formats == ["session"]:
-            session = await anyio.to_thread.run_sync(
-                validate_session_file, upload.path, settings.upload_max_bytes
-            )
+            session = await anyio.to_thread.run_sync(functools.partial(
+                load_session, upload.path, max_bytes=settings.upload_max_bytes))
             summary, path = session_summary(session), upload.path
         else:  # importers (feature extraction can be heavy): in the worker pool
             session = None

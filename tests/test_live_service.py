@@ -1,0 +1,31 @@
+"""handtune.live.service: parameter snapshots from the store's listeners, in any order."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from handtune.live import LiveParams, LiveService
+from live_support import N_CHANNELS, ScriptedSource, tiny_decoder
+
+
+def _params(version, threshold: float) -> LiveParams:
+    return LiveParams.kalman(2).with_(thresholds=np.full((2, 2), threshold), version=version)
+
+
+def test_an_older_version_arriving_late_is_ignored():
+    decoder, frame = tiny_decoder()
+    service = LiveService()
+    source = ScriptedSource(N_CHANNELS, lambda slot: frame(np.zeros(2)))
+    service.start("d1", decoder, _params(6, 0.1), source)
+    try:
+        loop = service.running_loop()
+        assert service.params_changed("d1", _params(8, 0.3))
+        # Version 7's listener ran after version 8's (another request's thread): ignored.
+        assert not service.params_changed("d1", _params(7, 0.2))
+        assert loop.params.version == 8 and loop.params.thresholds[0, 0] == 0.3
+        assert not service.params_changed("d1", _params(8, 0.4))  # not newer either
+        assert not service.params_changed("other", _params(9, 0.4))  # another decoder's
+        assert service.params_changed("d1", _params(9, 0.5))
+        assert loop.params.version == 9 and loop.params.thresholds[0, 0] == 0.5
+    finally:
+        service.shutdown()
