@@ -571,3 +571,32 @@ def test_quick_calls_do_not_wait_behind_a_long_job(tmp_path, session_bytes, monk
             release.set()
         assert wait_job(c, job["id"])["state"] == "failed"
         assert running.app.state.jobs._last_write == {}  # the ended job's entry is gone
+
+
+def test_nested_optimisation_is_the_librarys_and_keeps_the_test_half_untouched(
+        server, tmp_path):
+    from handtune.decoder import Decoder
+    from handtune.evaluate import tune_parameters
+    from handtune.session import load_session
+
+    running, c = server
+    path = tmp_path / "s.npz"  # 4 trials per movement: 2 to train on, split again 1 + 1
+    simulate_session("amputee-emg", seed=4, trials=4, hold_s=1.0).save(path)
+    s = upload(c, path.read_bytes()).json()
+    d = train(c, s["id"], channels=8, seed=3)
+    r = c.post(f"/api/decoders/{d['id']}/optimize",
+               json={"mode": "per_dof", "protocol": "nested"})  # the decoder's seed
+    assert r.status_code == 202, r.text
+    job = wait_job(c, r.json()["id"])
+    assert job["state"] == "done", job["message"]
+    result = job["result"]
+    inner = result["inner_split"]
+    # The inner split divides the decoder's training trials, never touching its test half.
+    assert sorted(inner["train"] + inner["test"]) == sorted(d["split"]["train"])
+    assert not set(inner["train"] + inner["test"]) & set(d["split"]["test"])
+    # The same numbers as the library call on the same decoder and session.
+    decoder = Decoder.from_json(c.get(f"/api/decoders/{d['id']}/export").text)
+    tuned = tune_parameters(decoder, load_session(path), "nested", seed=3, mode="per_dof")
+    np.testing.assert_allclose(result["thresholds"], tuned.thresholds)
+    np.testing.assert_allclose(result["gains"], tuned.gains)
+    assert inner == tuned.inner_split

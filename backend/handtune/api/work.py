@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..decoder import Decoder, default_parameters
+from ..decoder import Decoder
 from ..session import Session, load_session
 
 Progress = Callable[[float, str], None]
@@ -200,33 +200,17 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
     training trials, optimise on the other half, carry the parameters over (directions the
     inner fit did not see keep the MKF defaults).
     """
-    from ..evaluate import evaluate_decoder, optimize_decoder, split_trials
+    from ..evaluate import evaluate_decoder, tune_parameters
 
     session = cached_session(session_path)
     decoder = cached_decoder(decoder_path)
     progress(0.05, "loaded")
-    options: dict[str, Any] = {"mode": mode, "intended_weight": intended_weight,
-                               "unintended_weight": unintended_weight}
-    extra: dict[str, Any] = {}
-    if protocol == "paper":
-        result = optimize_decoder(decoder, session, None, progress=_scaled(progress, 0.05, 0.85),
-                                  **options)
-        new_t, new_g = result.thresholds, result.gains
-    else:
-        inner_train, inner_test = split_trials(session, seed, trials=decoder.train_trials_)
-        if len(inner_train) == 0 or len(inner_test) == 0:
-            raise ValueError(
-                "nested protocol: no movement has 2 or more training trials to split again"
-            )
-        inner = Decoder(channels=decoder.channels).fit(session, inner_train)
-        progress(0.2, "inner decoder fitted")
-        result = optimize_decoder(inner, session, inner_test,
-                                  progress=_scaled(progress, 0.2, 0.85), **options)
-        new_t, new_g = default_parameters(decoder.cued_)
-        tuned = inner.cued_ & decoder.cued_
-        new_t[tuned] = result.thresholds[tuned]
-        new_g[tuned] = result.gains[tuned]
-        extra["inner_split"] = {"train": inner_train.tolist(), "test": inner_test.tolist()}
+    tuned = tune_parameters(decoder, session, protocol, seed=seed, mode=mode,
+                            intended_weight=intended_weight,
+                            unintended_weight=unintended_weight,
+                            progress=_scaled(progress, 0.05, 0.9))
+    result, new_t, new_g = tuned.result, tuned.thresholds, tuned.gains
+    extra = {} if tuned.inner_split is None else {"inner_split": tuned.inner_split}
     before = evaluate_decoder(decoder, session, None, np.asarray(thresholds),
                               np.asarray(gains), traces=False)
     after = evaluate_decoder(decoder, session, None, new_t, new_g, traces=False)
