@@ -34,7 +34,6 @@ import dataclasses
 import datetime
 import json
 import os
-import tempfile
 import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -43,6 +42,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+from .files import write_atomic
 from .session import DOF_NAMES, Session
 
 RATE_HZ = 30.0
@@ -909,12 +909,4 @@ def save_raw(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> 
     for key, value in arrays.items():
         if value.dtype.hasobject:
             raise ValueError(f"{key}: object arrays cannot be saved (no pickles)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda f: np.savez(f, **arrays))

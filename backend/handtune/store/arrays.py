@@ -1,4 +1,4 @@
-"""Files beside the database: atomic writes, and read-only memory maps into stored sessions.
+"""Files beside the database: read-only memory maps into stored sessions.
 
 The store keeps every session file uncompressed (``ZIP_STORED``, as :meth:`Session.save`
 writes it), so an array inside the ``.npz`` can be mapped straight from disk: a plot of a
@@ -8,32 +8,12 @@ memory.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO
 
 import numpy as np
 
 _LOCAL_HEADER = 30  # fixed part of a zip local file header
-
-
-def write_atomic(path: Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Write ``path`` through ``write(f)`` to a temporary name beside it, then rename; the
-    temporary file is removed on any failure, so ``path`` is either old or whole."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def is_stored(path: Path) -> bool:

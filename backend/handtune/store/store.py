@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder
+from ..files import write_atomic
 from ..session import Session, load_session
 from . import arrays
 from .audit import GENESIS, SOURCES, row_hash, verify_chain
@@ -306,7 +307,7 @@ class Store:
         if first.names != names:
             raise ValueError(f"params: DOFs {first.names} do not match the decoder's {names}")
         try:
-            arrays.write_atomic(final, lambda f: f.write(text.encode()))
+            write_atomic(final, lambda f: f.write(text.encode()))
             now = utc_now()
             with self.db.write() as c:
                 c.execute(
