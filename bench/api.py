@@ -9,8 +9,8 @@ data directory, driven from this process:
   client sends its next PATCH as soon as the last returned) and paced (each client at 20 Hz,
   a slider being dragged), idle and while a training job runs (targets p50 <= 5 ms,
   p99 <= 25 ms);
-- server memory (RSS of the server and its worker processes) with 20 standard sessions
-  stored (target <= 500 MB).
+- server memory (RSS of the server; RSS and PSS of the server with its worker processes) with
+  20 standard sessions stored (target <= 500 MB).
 
     .venv/bin/python bench/api.py [--sessions 20] [--seconds 5]
 """
@@ -169,12 +169,16 @@ def describe(name: str, latencies: np.ndarray, seconds: float) -> None:
           f"  max {ms.max():7.2f}")
 
 
-def rss_mb(pid: int) -> tuple[float, float]:
-    """(server process, server + its children) resident memory in MB."""
-    process = psutil.Process(pid)
-    own = process.memory_info().rss
-    total = own + sum(c.memory_info().rss for c in process.children(recursive=True))
-    return own / 2**20, total / 2**20
+def memory_mb(pid: int) -> str:
+    """The server's resident memory and that of the server with its worker processes, in MB:
+    RSS (counts the shared libraries again in every process) and PSS (shares them out: what
+    the processes together take from the machine)."""
+    processes = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
+    infos = [p.memory_full_info() for p in processes]
+    rss = [i.rss / 2**20 for i in infos]
+    pss = [i.pss / 2**20 for i in infos]
+    return (f"server RSS {rss[0]:.0f} MB; server + {len(processes) - 1} workers RSS "
+            f"{sum(rss):.0f} MB, PSS {sum(pss):.0f} MB")
 
 
 def main() -> None:
@@ -208,8 +212,7 @@ def main() -> None:
             client = Client(port, token)
             print(f"server pid {server.pid}, {os.cpu_count()} cores; standard session "
                   f"{len(data) / 2**20:.1f} MB (720 channels)")
-            own, total = rss_mb(server.pid)
-            print(f"RSS at start: server {own:.0f} MB, with workers {total:.0f} MB")
+            print(f"memory at start: {memory_mb(server.pid)}")
 
             # Upload + validate + train, end to end.
             print("upload + validate + train (standard session, 48 channels):")
@@ -274,9 +277,7 @@ def main() -> None:
             for _ in range(3):
                 client.json("GET", "/api/sessions")
                 client.request("GET", f"/api/sessions/{sessions[-1]['id']}/traces")
-            own, total = rss_mb(server.pid)
-            print(f"RSS with {len(sessions)} sessions stored: server {own:.0f} MB, "
-                  f"with workers {total:.0f} MB")
+            print(f"memory with {len(sessions)} sessions stored: {memory_mb(server.pid)}")
         finally:
             server.terminate()
             server.wait(30)
