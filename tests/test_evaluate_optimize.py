@@ -96,7 +96,7 @@ def test_optimiser_is_never_worse_than_the_defaults(trained):
         assert result.n_evaluations > 0
         assert np.all((result.thresholds >= 0) & (result.thresholds <= 0.5))
         assert np.all((result.gains >= 0.5) & (result.gains <= 3.0))
-    joint, plain = optimize_parameters(scorer), optimize_parameters(scorer, joint=False)
+    joint, plain = optimize_parameters(scorer, joint=True), optimize_parameters(scorer)
     assert joint.objective <= plain.objective + 1e-9
 
 
@@ -105,14 +105,48 @@ def _objective(scorer, thresholds, gains, w_i=1.0, w_u=1.0):
     return w_i * s.intended_rmse + w_u * s.unintended_rmse
 
 
-def test_per_dof_search_reaches_the_grid_minimum(trained):
+def test_sequential_search_reaches_the_grid_minimum_of_each_step(trained):
+    """The paper's sequence (the default): the first threshold searched (DOF 0's t+, every
+    other parameter at the defaults) is the minimum of a fine grid over it, and every gain is
+    the minimum of a fine grid over it with all else at the result (it was searched last
+    for its DOF; later DOFs move it only through the filter's weak coupling)."""
+    _, decoder, scorer = trained
+    result = optimize_parameters(scorer, xatol=1e-4)
+    thresholds0, gains0 = default_parameters(decoder.cued_)
+    by_threshold = []
+    for t in np.linspace(0.0, 0.5, 201):
+        thresholds = thresholds0.copy()
+        thresholds[0, 0] = t
+        by_threshold.append((_column_term(scorer, 0, thresholds, gains0), t))
+    best_value, _ = min(by_threshold)
+    thresholds = thresholds0.copy()
+    thresholds[0, 0] = result.thresholds[0, 0]
+    found = _column_term(scorer, 0, thresholds, gains0)
+    assert best_value - 1e-4 <= found <= best_value + 1e-4
+    for d, j in [(0, 1), (1, 0), (2, 0)]:
+        values = []
+        for g in np.linspace(0.5, 3.0, 101):
+            gains = result.gains.copy()
+            gains[d, j] = g
+            values.append(_objective(scorer, result.thresholds, gains))
+        assert result.objective <= min(values) + 1e-3, (d, j)
+        assert result.objective >= min(values) - 2e-3, (d, j)
+
+
+def _column_term(scorer, d, thresholds, gains):
+    """DOF d's objective term (equal weights) from a real decode."""
+    rmse = trial_rmse(scorer.output(thresholds, gains), scorer.aligned.kinematics, scorer.bounds)
+    return float(scorer.coefficients(1.0, 1.0)[:, d] @ rmse[:, d])
+
+
+def test_joint_search_reaches_the_grid_minimum(trained):
     """Fix every parameter but one direction's (threshold, gain) at the optimiser's values and
     grid that pair finely, decoding for real: no grid point beats the optimiser by more than
     its tolerance. That tolerance is not the Brent xatol alone: the search scores only the
     searched DOF's column, while a gain's state bound moves the other DOFs' states a little
     (~3e-4 of 0.49 here), and DOFs searched later shift an earlier DOF's optimum."""
     _, _, scorer = trained
-    result = optimize_parameters(scorer, xatol=1e-4)
+    result = optimize_parameters(scorer, xatol=1e-4, joint=True)
     thresholds_grid = np.linspace(0.0, 0.5, 41)
     gains_grid = np.linspace(0.5, 3.0, 41)
     for d, j in [(0, 1), (1, 0)]:

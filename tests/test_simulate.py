@@ -192,11 +192,13 @@ def test_informative_channels_correlate_with_their_dof(standard):
             assert np.all(emg_best > 0.6), emg_best
         elif name == "intact-semg":  # surface: every channel mixes several muscles
             assert np.median(emg_best) > 0.6 and np.all(emg_best > 0.25), emg_best
-        else:  # weak residual EMG: some directions are mostly seen by the neural channels
-            assert np.median(emg_best) > 0.5 and np.all(r.max(axis=0) > 0.5)
+        else:  # weak residual EMG: where it is weakest the neural channels see more
+            assert np.median(emg_best) > 0.5 and np.all(r.max(axis=0) > 0.3)
+            weakest = np.argmin(emg_best)
+            assert emg_best[weakest] < 0.4 and r[kinds == "neural", weakest].max() > emg_best[weakest]
             tuned = np.flatnonzero(p.neural_tuning.any(axis=0))
-            assert len(tuned) > 40
-            assert np.median(r[tuned].max(axis=1)) > 0.4
+            assert 20 <= len(tuned) <= 35  # 0.2 of the 70 % that fire, of 192
+            assert np.median(r[tuned].max(axis=1)) > 0.35
             silent = np.flatnonzero(p.neural_baseline < 0.2)
             assert np.all(np.abs(r[silent]) < 0.2)
 

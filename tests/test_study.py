@@ -86,9 +86,16 @@ def test_neural_channel_count_matches_the_selection(cohort, results):
         kinds = np.asarray(load_session(path).channel_kinds)
         selected = r["evaluation"]["selected_channels"]
         assert r["n_neural_selected"] == int(np.sum(kinds[selected] == "neural"))
-    by_group = {r["group"]: r["n_neural_selected"] for r in results}
-    assert by_group["intact-semg"] == 0  # no neural channels recorded at all
-    assert by_group["amputee-neural"] > by_group["amputee-emg"]  # useful neural recordings
+    by_group = {r["group"]: r for r in results}
+    assert by_group["intact-semg"]["n_neural_selected"] == 0  # no neural channels at all
+
+    # Useful neural recordings: a neural-only decoder works for the S7-like participant and
+    # not for the S6-like ones, whose arrays are nearly silent.
+    def neural_only(r: dict) -> float:
+        return r["sources"]["neural"]["intended_rmse"] + r["sources"]["neural"]["unintended_rmse"]
+
+    emg_group = [neural_only(r) for r in results if r["group"] == "amputee-emg"]
+    assert neural_only(by_group["amputee-neural"]) < 0.8 * min(emg_group)
 
 
 def test_sources_skip_an_absent_kind_and_reuse_the_combined_decoder(results):

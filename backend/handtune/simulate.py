@@ -153,12 +153,16 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "amputee-neural",
             "informative neural, weaker residual EMG (like S7)",
-            muscle_strength=(0.15, 0.6),
-            emg_amplitude_uv=25.0,
+            # Tuned so that, as for S7 (the paper's Fig. 4, 5), the combined decoder beats
+            # either kind alone and the selection keeps a median of ~8 (max ~17) neural
+            # channels among 48.
+            muscle_strength=(0.25, 0.7),
+            emg_amplitude_uv=35.0,
             emg_noise_uv=5.0,
             emg_noise=0.3,
             neural_silent=0.3,
-            neural_tuned=0.5,
+            neural_tuned=0.2,
+            neural_gain_hz=(6.0, 25.0),
         ),
         Preset(
             "intact-semg",

@@ -9,14 +9,16 @@ over d's intended trials + w_u · mean over its unintended ones) with each mean 
 its share of the pooled mean, so that minimising every DOF's term minimises the total. (In a
 balanced session, every DOF intended equally often, the two differ only by a constant factor.)
 
-DOF by DOF, each direction's threshold (t⁺, then t⁻), then its gain (g⁺, then g⁻) is found by
-a bounded Brent search (``scipy.optimize.minimize_scalar(method="bounded")``) on that DOF's
-term alone. By default (``joint=True``) every gain tried in the gain search is scored with
-its direction's best threshold (an inner Brent search, cheap because thresholds act on a
-cached state): a threshold cuts intended movement that a gain gives back, so the threshold
-found first at g = 1 is too low for the gain found next. The paper's plain sequence (each
-threshold fixed before the gains) is ``joint=False``; on the standard session the joint
-search lowers the objective by ~20 % and makes the frontier monotone in the weight.
+DOF by DOF, each direction's threshold (t⁺, then t⁻), then its gain (g⁺, then g⁻) is found
+by a bounded Brent search (``scipy.optimize.minimize_scalar(method="bounded")``) on that
+DOF's term alone, each threshold fixed before the gains, as the paper did. ``joint=True``
+instead scores every gain tried with its direction's best threshold (an inner Brent search):
+it finds a lower offline objective (~14 % on simulated participants) but does so by going
+bang-bang — thresholds at the upper bound, gains ~2, a dead zone then a slope of ~4 — which
+the cued training movements (full-range holds) reward and proportional control pays for: in
+the closed-loop hand-matching task at 50 % targets it raised the intended error of the
+paper's sequence by ~40 % and halved its hold time. The paper's sequence gives thresholds
+~0.15 and gains ~1.3, as the paper found (its Fig. 7); hence it is the default.
 
 How the search avoids retraining and full decodes:
 
@@ -222,7 +224,7 @@ def optimize_parameters(
     threshold_bounds: tuple[float, float] = THRESHOLD_BOUNDS,
     gain_bounds: tuple[float, float] = GAIN_BOUNDS,
     xatol: float = XATOL,
-    joint: bool = True,
+    joint: bool = False,
     progress: Progress | None = None,
 ) -> OptimizationResult:
     """Optimise thresholds and gains on a :class:`TrialScorer`'s cached output.
@@ -236,7 +238,7 @@ def optimize_parameters(
         xatol: absolute tolerance of each Brent search.
         joint: in each gain search, re-optimise that direction's threshold for every gain
             tried (a profile search: the gain found is the best over (threshold, gain)
-            pairs, not for the threshold fixed first). False is the paper's plain sequence.
+            pairs, not for the threshold fixed first). False (default): the paper's sequence.
         progress: called as ``progress(fraction, message)`` after each search.
 
     Returns:
@@ -338,6 +340,7 @@ def optimize_decoder(
     gain_bounds: tuple[float, float] = GAIN_BOUNDS,
     xatol: float = XATOL,
     window: float = HOLD_WINDOW,
+    joint: bool = False,
     progress: Progress | None = None,
 ) -> OptimizationResult:
     """Optimise a trained decoder's thresholds and gains on ``trials`` of its raw session
@@ -354,6 +357,7 @@ def optimize_decoder(
         threshold_bounds=threshold_bounds,
         gain_bounds=gain_bounds,
         xatol=xatol,
+        joint=joint,
         progress=progress,
     )
     return dataclasses.replace(result, timing_s=time.perf_counter() - started)
