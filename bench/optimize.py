@@ -55,18 +55,18 @@ def main() -> None:
         scorer = TrialScorer(decoder, session, test)  # the cache is part of the cost
         return optimize_parameters(scorer, **options)
 
-    t_joint, joint = best_of(lambda: fast())
-    t_plain, plain = best_of(lambda: fast(joint=False))
+    t_plain, plain = best_of(lambda: fast())
+    t_joint, joint = best_of(lambda: fast(joint=True))
     t_uniform, uniform = best_of(lambda: fast(mode="uniform"))
     print(
-        f"per-DOF (joint threshold-gain search, default): {t_joint:.3f} s "
-        f"(CPU {CPU[id(joint)]:.3f} s), "
-        f"{joint.n_evaluations} objective evaluations, objective {joint.objective:.4f}"
+        f"per-DOF (the paper's sequence t+, t-, g+, g-; default): {t_plain:.3f} s "
+        f"(CPU {CPU[id(plain)]:.3f} s), "
+        f"{plain.n_evaluations} objective evaluations, objective {plain.objective:.4f}"
     )
     print(
-        f"per-DOF (paper's plain sequence t+, t-, g+, g-): {t_plain:.3f} s "
-        f"(CPU {CPU[id(plain)]:.3f} s), "
-        f"{plain.n_evaluations} evaluations, objective {plain.objective:.4f}"
+        f"per-DOF (joint threshold-gain search, joint=True): {t_joint:.3f} s "
+        f"(CPU {CPU[id(joint)]:.3f} s), "
+        f"{joint.n_evaluations} evaluations, objective {joint.objective:.4f}"
     )
     print(
         f"uniform threshold: {t_uniform:.3f} s (CPU {CPU[id(uniform)]:.3f} s), "
@@ -77,7 +77,7 @@ def main() -> None:
     # -- naive: retrain for every candidate, then decode the session and score the test half
     aligned = session.aligned(decoder.lag_)
     bounds = aligned.trial_bounds[test]
-    thresholds, gains = joint.thresholds, joint.gains
+    thresholds, gains = plain.thresholds, plain.gains
 
     def score(output):
         errs = [
@@ -120,12 +120,12 @@ def main() -> None:
         joint_total = per_eval * joint.n_evaluations
         print(
             f"  {name:<28} {per_eval * 1000:7.1f} ms/evaluation -> paper's sequence "
-            f"{plain_total:7.1f} s ({plain_total / t_plain:6.0f}x slower than fast plain); "
+            f"{plain_total:7.1f} s ({plain_total / t_plain:6.0f}x slower than the fast one); "
             f"joint search {joint_total:8.1f} s ({joint_total / t_joint:6.0f}x slower)"
         )
     ratio = naive["retrain decoder"] * plain.n_evaluations / t_plain
     print(
-        f"targets: per-DOF <= 2 s: {'met' if t_joint <= 2 else 'MISSED'} ({t_joint:.2f} s); "
+        f"targets: per-DOF <= 2 s: {'met' if t_plain <= 2 else 'MISSED'} ({t_plain:.2f} s); "
         f">= 50x naive: {'met' if ratio >= 50 else 'MISSED'} ({ratio:.0f}x, same "
         f"{plain.n_evaluations}-evaluation sequence, retraining the decoder)"
     )
