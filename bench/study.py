@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from handtune.browser import CHROMIUM, launch_chromium
 from handtune.evaluate.report import FIGURES, ProgressBar, write_report
 from handtune.evaluate.study import run_study, summarize_study
 from handtune.simulate import parse_cohort, simulate_session
 
 STANDARD_COHORT = "amputee-emg:66,amputee-neural:22"
 TARGET_S = 300.0
-CHROMIUM = Path("/usr/bin/chromium")
 
 
 def _simulate_one(preset: str, seed: int, path: str) -> str:
@@ -54,17 +54,7 @@ def check_in_browser(index: Path) -> str:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=str(CHROMIUM),
-            args=[
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--no-first-run",
-            ],
-        )
+        browser = launch_chromium(p)
         try:
             page = browser.new_page()
             page.goto(index.as_uri())

@@ -24,10 +24,7 @@ from playwright.sync_api import sync_playwright
 
 from handtune.api import Settings
 from handtune.api.server import serve_in_thread
-
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+from handtune.browser import launch_chromium
 
 
 def free_port() -> int:
@@ -63,8 +60,7 @@ def main() -> None:
         client.post("/api/live/start", json={"decoder": decoder, "source": {"kind": "simulator"}})
         url = client.get("/api/viewer").json()["url"]
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
-                                        args=CHROMIUM_ARGS)
+            browser = launch_chromium(p)
             page = browser.new_page(viewport={"width": 1024, "height": 640})
             page.goto(url)
             page.wait_for_timeout(12000)  # the scene loads and fades in (software WebGL)

@@ -22,19 +22,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-CHROMIUM = Path(os.environ.get("HANDTUNE_CHROMIUM", "/usr/bin/chromium"))
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-    # WebGL (the viser hand) renders in software in headless Debian chromium.
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
+from handtune.browser import CHROMIUM, launch_chromium
+
 REPO = Path(__file__).resolve().parents[1]
 OUTPUT = Path(os.environ.get("HANDTUNE_TEST_OUTPUT", REPO / "test-output"))
 SCREENSHOTS = OUTPUT / "screenshots"
@@ -128,7 +117,7 @@ def browser() -> Iterator[object]:
         )
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        b = launch_chromium(p)
         try:
             yield b
         finally:

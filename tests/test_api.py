@@ -579,7 +579,7 @@ def test_nested_optimisation_is_the_librarys_and_keeps_the_test_half_untouched(
     from handtune.evaluate import tune_parameters
     from handtune.session import load_session
 
-    running, c = server
+    _, c = server
     path = tmp_path / "s.npz"  # 4 trials per movement: 2 to train on, split again 1 + 1
     simulate_session("amputee-emg", seed=4, trials=4, hold_s=1.0).save(path)
     s = upload(c, path.read_bytes()).json()

@@ -480,7 +480,7 @@ def test_raw_to_session_rejects_malformed_files(tmp_path):
 
 
 def test_raw_member_read_whole_is_size_checked(tmp_path, monkeypatch):
-    import handtune.features.raw as raw
+    from handtune.features import raw
 
     path = tmp_path / "raw.npz"
     np.savez_compressed(path, spike_times=np.zeros(200_000), kinematics=np.zeros((10, 1)))

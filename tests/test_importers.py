@@ -305,7 +305,7 @@ def test_ninapro_s1_imports_into_a_session_that_trains():
 
 def test_mat_variables_are_size_checked_before_loading(tmp_path, monkeypatch):
 
-    import handtune.importers as importers
+    from handtune import importers
 
     path = tmp_path / "bomb.mat"
     scipy.io.savemat(path, {"features": np.zeros((2000, 100))}, do_compression=True)

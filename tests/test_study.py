@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from handtune.browser import CHROMIUM, launch_chromium
 from handtune.cli import main
 from handtune.evaluate import stats
 from handtune.evaluate.report import FIGURES, ProgressBar, write_report
@@ -26,7 +27,6 @@ from handtune.evaluate.study import (
 from handtune.session import load_session
 from handtune.simulate import simulate_cohort, simulate_session
 
-CHROMIUM = Path("/usr/bin/chromium")
 COHORT = "amputee-emg:2,amputee-neural:1,intact-semg:1"
 SHORT = {"trials": 2, "hold_s": 2.0}  # 26 trials, ~2 min of data: a study in seconds
 
@@ -250,17 +250,7 @@ def test_index_shows_every_figure_in_chromium(report):
         pytest.skip(f"{CHROMIUM} not installed (apt-get install -y chromium)")
     playwright = pytest.importorskip("playwright.sync_api")
     with playwright.sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=str(CHROMIUM),
-            args=[
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--no-first-run",
-            ],
-        )
+        browser = launch_chromium(p)
         try:
             page = browser.new_page()
             page.goto((report / "index.html").as_uri())
