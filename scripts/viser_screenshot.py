@@ -25,6 +25,7 @@ from playwright.sync_api import sync_playwright
 from handtune.api import Settings
 from handtune.api.server import serve_in_thread
 from handtune.browser import launch_chromium
+from handtune.simulate import movement_target
 
 
 def free_port() -> int:
@@ -33,10 +34,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def near(tick: dict) -> bool:
-    """A target is shown, moved DOFs within 0.1 of it, the others within the ±0.05 window."""
+def near(tick: dict, expected: list[float]) -> bool:
+    """The task's target is shown, moved DOFs within 0.1 of it, the others within the ±0.05
+    window."""
     target, command = tick["target"], tick["command"]
-    return bool(target and any(target)) and all(
+    return target == expected and all(
         abs(t - c) <= (0.1 if t else 0.05) for t, c in zip(target, command)
     )
 
@@ -71,16 +73,19 @@ def main() -> None:
                 "decoder": decoder, "movements": [args.movement], "trials": 2,
                 "duration_s": 40, "rest_s": 2, "conditions": ["current"],
             }).raise_for_status()
+            expected = [0.5 * v for v in movement_target(args.movement)]
             for _ in range(40):
                 for _ in range(300):
                     before = client.get("/api/live").json()["last"]
-                    if near(before):
+                    if near(before, expected):
                         break
                     page.wait_for_timeout(50)
                 page.screenshot(path=args.out)
                 after = client.get("/api/live").json()["last"]
-                if near(after) and after["target"] == before["target"]:
+                if near(before, expected) and near(after, expected):
                     break
+            else:
+                raise SystemExit(f"the hand was never near the target {expected}: no screenshot")
             browser.close()
         client.post("/api/live/stop")
     print(f"wrote {args.out}")
