@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..session import Session
+from ..session import CHANNEL_KINDS, DOF_NAMES, Session
 from .kalman import KalmanFilter, KalmanStepper
 from .lag import estimate_lag
 from .modify import default_parameters, modify, state_bounds
@@ -17,6 +17,7 @@ from .selection import select_channels
 
 DECODER_FORMAT = "handtune-decoder"
 DECODER_VERSION = 1
+MAX_LAG_SAMPLES = 10_000  # a reaction lag of minutes is no lag
 
 
 def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -172,45 +173,53 @@ class Decoder:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Decoder:
+        """A decoder from :meth:`to_dict`'s document, every field checked: a ValueError names
+        the field and the problem (a decoder file may come from anywhere)."""
         if not isinstance(data, dict) or data.get("format") != DECODER_FORMAT:
             raise ValueError(f"decoder: not a {DECODER_FORMAT} document")
-        if data.get("version") != DECODER_VERSION:
-            raise ValueError(f"decoder: version {data.get('version')!r} is not {DECODER_VERSION}")
-        try:
-            decoder = cls(channels=int(data["channels"]))
-            kalman = data["kalman"]
-            d, k = len(data["dof_names"]), len(data["selected_channels"])
-            matrices = [np.asarray(kalman[m], dtype=np.float64) for m in ("A", "W", "H", "Q")]
-            shapes = tuple(m.shape for m in matrices)
-            if shapes != ((d, d), (d, d), (k, d), (k, k)):
-                raise ValueError(
-                    f"decoder: Kalman matrices A, W, H, Q have shapes {shapes}; {d} DOFs and "
-                    f"{k} selected channels need {((d, d), (d, d), (k, d), (k, k))}"
-                )
-            if not all(np.all(np.isfinite(m)) for m in matrices):
-                raise ValueError("decoder: Kalman matrices must be finite")
-            decoder.kf_ = KalmanFilter.from_matrices(*matrices)
-            decoder.lag_ = int(data["lag_samples"])
-            decoder.rate_hz_ = float(data["rate_hz"])
-            decoder.dof_names_ = tuple(data["dof_names"])
-            decoder.channel_kinds_ = tuple(data["channel_kinds"])
-            decoder.baseline_ = np.asarray(data["baseline"], dtype=np.float64)
-            decoder.channels_ = np.asarray(data["selected_channels"], dtype=np.int64)
-            decoder.train_trials_ = np.asarray(data["train_trials"], dtype=np.int64)
-            decoder.cued_ = np.asarray(data["cued"], dtype=bool)
-            decoder.timings_ = dict(data.get("timings_s", {}))
-            decoder.thresholds_ = np.zeros((len(decoder.dof_names_), 2))
-            decoder.gains_ = np.ones((len(decoder.dof_names_), 2))
-            decoder.set_parameters(data["thresholds"], data["gains"])
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"decoder: missing or malformed field {exc}") from None
-        k = len(decoder.channels_)
-        if len(decoder.baseline_) != len(decoder.channel_kinds_) or (
-            k and decoder.channels_.max() >= len(decoder.baseline_)
+        version = data.get("version")
+        if type(version) is not int or version != DECODER_VERSION:
+            raise ValueError(f"decoder: version {version!r} is not {DECODER_VERSION}")
+        doc = _Document(data)
+        dof_names = doc.names("dof_names", allowed=DOF_NAMES)
+        kinds = doc.names("channel_kinds", unique=False, allowed=CHANNEL_KINDS)
+        d, n_channels = len(dof_names), len(kinds)
+        selected = doc.integers("selected_channels", high=n_channels, empty_ok=False)
+        k = len(selected)
+        channels = doc.integer("channels", low=1)
+        if k > channels:
+            raise ValueError(f"decoder: channels: {channels}, but {k} channels are selected")
+        decoder = cls(channels=channels)
+        decoder.lag_ = doc.integer("lag_samples", low=0, high=MAX_LAG_SAMPLES)
+        decoder.rate_hz_ = doc.number("rate_hz", low=0.0, low_open=True)
+        decoder.dof_names_, decoder.channel_kinds_ = dof_names, kinds
+        decoder.baseline_ = doc.array("baseline", (n_channels,))
+        decoder.channels_ = selected
+        decoder.train_trials_ = doc.integers("train_trials", empty_ok=False)
+        decoder.cued_ = doc.flags("cued", (d, 2))
+        timings = doc.get("timings_s", {})
+        if not isinstance(timings, dict) or not all(
+            isinstance(key, str) and _is_number(value) and np.isfinite(value)
+            for key, value in timings.items()
         ):
-            raise ValueError("decoder: baseline / selected_channels do not match channel_kinds")
-        if decoder.cued_.shape != (len(decoder.dof_names_), 2):
-            raise ValueError(f"decoder: cued has shape {decoder.cued_.shape}, expected (D, 2)")
+            raise ValueError("decoder: timings_s: expected an object of finite numbers")
+        decoder.timings_ = {key: float(value) for key, value in timings.items()}
+        kalman = doc.get("kalman")
+        if not isinstance(kalman, dict):
+            raise ValueError("decoder: kalman: expected an object with A, W, H and Q")  # noqa: TRY004
+        matrices = [_Document(kalman, "kalman.").array(m, shape)
+                    for m, shape in (("A", (d, d)), ("W", (d, d)), ("H", (k, d)), ("Q", (k, k)))]
+        with np.errstate(all="ignore"):  # judged by the result below
+            decoder.kf_ = KalmanFilter.from_matrices(*matrices)
+        if not (np.all(np.isfinite(decoder.kf_.gains_))
+                and np.all(np.isfinite(decoder.kf_.transitions_))):
+            raise ValueError("decoder: kalman: the filter has no gain (its matrices overflow)")
+        decoder.thresholds_ = np.zeros((d, 2))
+        decoder.gains_ = np.ones((d, 2))
+        try:
+            decoder.set_parameters(doc.get("thresholds"), doc.get("gains"))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"decoder: {exc}") from None
         return decoder
 
     @classmethod
@@ -219,7 +228,94 @@ class Decoder:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ValueError(f"decoder: not valid JSON: {exc}") from None
+        except RecursionError:
+            raise ValueError("decoder: not valid JSON: nested too deeply") from None
         return cls.from_dict(data)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+class _Document:
+    """Typed reads of a decoder document's fields; each error names the field."""
+
+    def __init__(self, data: dict[str, Any], prefix: str = ""):
+        self._data, self._prefix = data, prefix
+
+    def _fail(self, key: str, problem: str) -> ValueError:
+        return ValueError(f"decoder: {self._prefix}{key}: {problem}")
+
+    def get(self, key: str, *default: Any) -> Any:
+        if key in self._data:
+            return self._data[key]
+        if default:
+            return default[0]
+        raise self._fail(key, "missing")
+
+    def integer(self, key: str, low: int | None = None, high: int | None = None) -> int:
+        value = self.get(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self._fail(key, f"expected an integer, got {str(value)[:40]!r}")
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise self._fail(key, f"{value} is outside [{low}, {high}]")
+        return value
+
+    def number(self, key: str, low: float, low_open: bool = False) -> float:
+        value = self.get(key)
+        if not _is_number(value) or not np.isfinite(value):
+            raise self._fail(key, f"expected a finite number, got {str(value)[:40]!r}")
+        if value < low or (low_open and value == low):
+            raise self._fail(key, f"expected {'>' if low_open else '>='} {low}, got {value}")
+        return float(value)
+
+    def integers(self, key: str, high: int | None = None, empty_ok: bool = True) -> np.ndarray:
+        """Distinct non-negative integers (below ``high``)."""
+        values = self.get(key)
+        if not isinstance(values, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in values
+        ):
+            raise self._fail(key, "expected a list of integers")
+        if not values and not empty_ok:
+            raise self._fail(key, "empty")
+        if any(v < 0 or (high is not None and v >= high) for v in values):
+            raise self._fail(key, f"values must be in [0, {high if high is not None else '...'})")
+        if len(set(values)) != len(values):
+            raise self._fail(key, "repeated values")
+        return np.asarray(values, dtype=np.int64)
+
+    def names(self, key: str, unique: bool = True,
+              allowed: tuple[str, ...] | None = None) -> tuple[str, ...]:
+        values = self.get(key)
+        if not isinstance(values, list) or not values or not all(
+            isinstance(v, str) and v for v in values
+        ):
+            raise self._fail(key, "expected a non-empty list of names")
+        if unique and len(set(values)) != len(values):
+            raise self._fail(key, "repeated names")
+        if allowed is not None and not set(values) <= set(allowed):
+            raise self._fail(key, f"unknown {sorted(set(values) - set(allowed))}, "
+                                  f"expected {list(allowed)}")
+        return tuple(values)
+
+    def array(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
+        value = self.get(key)
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise self._fail(key, f"expected a {shape} array of numbers") from None
+        if array.shape != shape:
+            raise self._fail(key, f"shape {array.shape}, expected {shape}")
+        if not np.all(np.isfinite(array)):
+            raise self._fail(key, f"{int(np.sum(~np.isfinite(array)))} non-finite values")
+        return array
+
+    def flags(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
+        value = self.get(key)
+        array = np.asarray(value, dtype=object)
+        if array.shape != shape or not all(isinstance(v, bool) for v in array.flat):
+            raise self._fail(key, f"expected a {shape} array of true/false")
+        return array.astype(bool)
 
 
 class DecoderStepper:

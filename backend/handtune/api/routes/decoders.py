@@ -10,7 +10,6 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 
 from ...decoder import Decoder
-from ...session import CHANNEL_KINDS, DOF_NAMES
 from ...store import ParamsError, from_arrays, params_from_dicts
 from .. import work
 from ..deps import ActorDep, JobsDep, StoreDep
@@ -86,29 +85,17 @@ def _parse_import(body: bytes) -> tuple[Any, Decoder, Any]:
         data = json.loads(body)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ApiError(422, f"body: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise ApiError(422, "body: JSON nested too deeply") from None
     return (data, *_validate_import(data))
 
 
 def _validate_import(data: Any) -> tuple[Decoder, Any]:
     try:
-        decoder = Decoder.from_dict(data)
+        decoder = Decoder.from_dict(data)  # checks every field, naming it
     except ValueError as exc:
         raise ApiError(422, str(exc)) from None
     names = tuple(decoder.dof_names_)
-    unknown = [n for n in names if n not in DOF_NAMES]
-    if unknown or len(set(names)) != len(names) or not names:
-        raise ApiError(422, f"decoder: dof_names {list(names)} must be distinct names from "
-                            f"{list(DOF_NAMES)}")
-    kinds = [k for k in decoder.channel_kinds_ if k not in CHANNEL_KINDS]
-    if kinds:
-        raise ApiError(422, f"decoder: channel_kinds: unknown kind {kinds[0]!r}")
-    if decoder.cued_.shape != (len(names), 2):
-        raise ApiError(422, f"decoder: cued: expected shape ({len(names)}, 2)")
-    if len(decoder.channels_) == 0 or decoder.channels_.min() < 0:
-        raise ApiError(422, "decoder: selected_channels must be non-negative and not empty")
-    for key, value in (("baseline", decoder.baseline_), ("kalman", decoder.kf_.gains_)):
-        if not np.all(np.isfinite(value)):
-            raise ApiError(422, f"decoder: {key}: non-finite values")
     try:
         given = data.get("params")
         if isinstance(given, dict) and "dofs" in given:
@@ -148,8 +135,9 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
         if session_id is not None:
             try:
                 session = store.get_session(session_id)
-                if session["n_channels"] != len(decoder.baseline_) or tuple(
-                    session["dof_names"]) != tuple(decoder.dof_names_):
+                if (session["n_channels"] != len(decoder.baseline_)
+                        or tuple(session["dof_names"]) != tuple(decoder.dof_names_)
+                        or decoder.train_trials_.max() >= session["n_trials"]):
                     session_id = None
                 else:
                     test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)
