@@ -372,3 +372,11 @@ def test_real_data_decoder_follows_held_out_cue_on_every_cued_dof():
         r = [np.corrcoef(out[index, d], aligned.kinematics[index, d])[0, 1] for d in cued]
         assert min(r) > 0.15, f"{path.name}: per-DOF r = {np.round(r, 2)}"
         assert np.mean(r) > 0.3, f"{path.name}: per-DOF r = {np.round(r, 2)}"
+
+
+def test_training_on_a_cue_that_never_moves_is_a_clear_error():
+    base = make_session(n_trials=4, n_channels=5)
+    still = make_session(n_trials=4, n_channels=5, kinematics=np.zeros_like(base.kinematics))
+    with pytest.raises(ValueError, match=r"^selection: no channel explains any of the cue in "
+                                         r"the 4 training trials"):
+        Decoder(channels=3).fit(still)

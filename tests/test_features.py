@@ -428,6 +428,21 @@ def test_raw_to_session_matches_the_feature_functions(tmp_path):
     np.testing.assert_array_equal(raw_to_session(tmp_path / "c.npz").features, session.features)
 
 
+def test_features_command_reports_a_non_finite_run(tmp_path, capsys):
+    from handtune.cli import main
+
+    arrays = raw_arrays()
+    arrays["emg"][1000:1030, 1] = np.nan  # a 30 ms dropout on one electrode
+    np.savez(tmp_path / "raw.npz", **arrays)
+    assert main(["features", str(tmp_path / "raw.npz"), "-o", str(tmp_path / "s.npz")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: emg: 30 non-finite raw samples; " in err
+    assert "warning: neural" not in err
+    np.savez(tmp_path / "clean.npz", **raw_arrays())
+    assert main(["features", str(tmp_path / "clean.npz"), "-o", str(tmp_path / "c.npz")]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_raw_to_session_from_spike_times():
     arrays = raw_arrays(spikes=True)
     session = raw_to_session(arrays)

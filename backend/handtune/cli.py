@@ -339,6 +339,11 @@ def _cmd_features(args: argparse.Namespace) -> None:
     bar = ProgressBar(label="% of the recording")
     session = raw_to_session(args.raw, progress=lambda fraction: bar(round(fraction * 100), 100))
     session.save(args.output)
+    for kind, report in session.meta.get("features", {}).items():
+        if isinstance(report, dict) and report.get("nonfinite_samples"):
+            print(f"warning: {kind}: {report['nonfinite_samples']} non-finite raw samples; "
+                  f"{report['bad_frames']} frames affected (each channel held at its last finite "
+                  "value there)", file=sys.stderr)
     counts = session.channel_counts()
     print(
         f"wrote {args.output}: {session.n_samples} frames at {session.rate_hz:g} Hz, "

@@ -85,7 +85,13 @@ class Decoder:
         self.baseline_ = (features[rest] if rest.any() else features).mean(axis=0)
         features = features - self.baseline_
         lagged = time.perf_counter()
-        self.channels_ = np.asarray(select_channels(kinematics, features, self.channels))
+        self.channels_ = np.asarray(select_channels(kinematics, features, self.channels),
+                                    dtype=np.int64)
+        if len(self.channels_) == 0:
+            raise ValueError(
+                f"selection: no channel explains any of the cue in the {len(trials)} training "
+                "trials (the cue never moves, or the features are constant there)"
+            )
         selected = time.perf_counter()
         self.kf_ = KalmanFilter().fit(kinematics, features[:, self.channels_], pairs)
         fitted = time.perf_counter()
