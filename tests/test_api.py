@@ -600,3 +600,40 @@ def test_nested_optimisation_is_the_librarys_and_keeps_the_test_half_untouched(
     np.testing.assert_allclose(result["thresholds"], tuned.thresholds)
     np.testing.assert_allclose(result["gains"], tuned.gains)
     assert inner == tuned.inner_split
+
+
+def test_a_session_or_decoder_a_job_works_on_cannot_be_deleted(tmp_path, session_bytes,
+                                                                  monkeypatch):
+    from handtune.api import work
+
+    release, started = threading.Event(), threading.Event()
+    original = work.optimize
+
+    def slow_optimize(progress, *args):
+        started.set()
+        release.wait(60)
+        return original(progress, *args)
+
+    monkeypatch.setattr(work, "optimize", slow_optimize)
+    with serve_in_thread(_settings(tmp_path / "data")) as running, \
+            httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
+        s = upload(c, session_bytes).json()
+        d = train(c, s["id"], channels=8)
+        job = c.post(f"/api/decoders/{d['id']}/optimize", json={"mode": "uniform"}).json()
+        try:
+            assert started.wait(30)
+            for path in (f"/api/sessions/{s['id']}", f"/api/decoders/{d['id']}"):
+                r = c.delete(path)
+                assert r.status_code == 409, r.text
+                assert f"optimize job {job['id']} is still working on it" in r.json()["detail"]
+            assert len(c.get("/api/decoders").json()) == 1  # nothing deleted
+        finally:
+            release.set()
+        done = wait_job(c, job["id"])
+        assert done["state"] == "done", done["message"]
+        # An optimisation job has no points: asking for one is an error, not ignored.
+        r = c.post(f"/api/decoders/{d['id']}/params/apply", json={"job": job["id"], "point": 0})
+        assert r.status_code == 422 and r.json()["detail"].startswith("point: job ")
+        assert c.get(f"/api/decoders/{d['id']}/params").json()["version"] == 1
+        assert c.delete(f"/api/sessions/{s['id']}").status_code == 204
+        assert c.get("/api/decoders").json() == []

@@ -188,6 +188,24 @@ def _patch(e, dof, body, **kwargs):
     return e["client"].patch(f"/api/decoders/{e['did']}/params/{dof}", json=body, **kwargs)
 
 
+def _import_with(e, **changes) -> httpx.Response:
+    """Import the stored decoder's own export with some fields changed."""
+    document = e["client"].get(f"/api/decoders/{e['did']}/export").json()
+    document.update(changes)
+    return e["client"].post("/api/decoders/import", content=json.dumps(document).encode(),
+                            headers={"Content-Type": "application/json"})
+
+
+def _meta_nan(session) -> bytes:
+    return with_(session, meta=np.asarray('{"a": NaN}'))
+
+
+def _two_files(e) -> httpx.Response:
+    good = e["good"]
+    return e["client"].post("/api/sessions", files=[("file", ("a.npz", good)),
+                                                    ("file", ("b.npz", good))])
+
+
 # (name, request, status, words the detail must contain)
 CASES: list[tuple[str, Callable, int, list[str]]] = [
     ("truncated file", lambda e: _upload(_truncated(e))(e), 422, ["not a .npz"]),
@@ -301,6 +319,36 @@ CASES: list[tuple[str, Callable, int, list[str]]] = [
     ("bad source header", lambda e: _patch(e, "thumb_flex", {"threshold": {"pos": 0.3}},
                                            headers={"X-Handtune-Source": "optimiser"}), 422,
      ["X-Handtune-Source"]),
+    ("revert to a version beyond SQLite", lambda e: e["client"].post(
+        f"/api/decoders/{e['did']}/params/revert", json={"version": 2**63}), 422, ["version"]),
+    ("If-Match with a superscript digit", lambda e: _put(e, lambda d: d, if_match=b"\xb2"),
+     412, ["If-Match"]),
+    ("import with infinite channels", lambda e: _import_with(e, channels=float("inf")), 422,
+     ["channels", "integer"]),
+    ("import with rate 0", lambda e: _import_with(e, rate_hz=0), 422, ["rate_hz", "> 0"]),
+    ("import with a huge channel index", lambda e: _import_with(
+        e, selected_channels=[0, 1, 2, 2**70]), 422, ["selected_channels", "values must be in"]),
+    ("import with repeated channels", lambda e: _import_with(
+        e, selected_channels=[0, 0, 1, 2, 3, 4, 5, 6]), 422, ["selected_channels", "repeated"]),
+    ("import with negative lag", lambda e: _import_with(e, lag_samples=-100), 422,
+     ["lag_samples", "outside"]),
+    ("import with NaN timings", lambda e: _import_with(e, timings_s={"a": float("nan")}), 422,
+     ["timings_s", "finite"]),
+    ("import nested too deeply", lambda e: e["client"].post(
+        "/api/decoders/import", content=b"[" * 100_000 + b"]" * 100_000,
+        headers={"Content-Type": "application/json"}), 422, ["nested too deeply"]),
+    ("session meta with NaN", lambda e: _upload(_meta_nan(e["session"]))(e), 422,
+     ["meta", "JSON"]),
+    ("two file fields", _two_files, 422, ["file", "given twice"]),
+    ("JSON sent as text/plain", lambda e: e["client"].post(
+        "/api/sessions/simulate", content=b'{"preset": "amputee-emg"}',
+        headers={"Content-Type": "text/plain"}), 415, ["content-type", "application/json"]),
+    ("frontier with repeated weights", lambda e: e["client"].post(
+        f"/api/decoders/{e['did']}/frontier", json={"weights": [1, 1, 2]}), 422,
+     ["weights", "repeated"]),
+    ("NaN top speed", lambda e: e["client"].post(
+        "/api/live/start", content=b'{"decoder": "x", "top_speed": NaN}',
+        headers={"Content-Type": "application/json"}), 422, ["top_speed", "finite"]),
 ]
 
 

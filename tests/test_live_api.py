@@ -208,6 +208,16 @@ def test_start_errors_name_the_problem(server):
     assert r.status_code == 422 and "preset" in r.json()["detail"]
     r = client.post("/api/live/task", json={"decoder": decoder_id, "conditions": ["okf"]})
     assert r.status_code == 422 and "okf" in r.json()["detail"]
+    for condition in ("v0", "v999", "v99999999999999999999999"):
+        r = client.post("/api/live/task", json={"decoder": decoder_id, "clock": "virtual",
+                                                "conditions": [condition]})
+        assert r.status_code == 422, (condition, r.text)
+        assert r.json()["detail"].startswith("conditions: "), r.text
+    r = client.post("/api/live/task", json={"decoder": decoder_id, "clock": "virtual",
+                                            "movements": ["thumb_flex+ thumb_flex-"]})
+    assert r.status_code == 422
+    assert r.json()["detail"] == ("movements[0]: movement 'thumb_flex+ thumb_flex-': names "
+                                  "thumb_flex twice")
     assert client.get("/api/viewer").json() == {"url": None}
 
 

@@ -29,3 +29,21 @@ def test_an_older_version_arriving_late_is_ignored():
         assert loop.params.version == 9 and loop.params.thresholds[0, 0] == 0.5
     finally:
         service.shutdown()
+
+
+def test_a_task_movement_the_decoder_cannot_show_is_a_422():
+    import pytest
+
+    from handtune.live import LiveError, TaskConfig
+
+    decoder, _ = tiny_decoder()  # 2 DOFs: no wrist_pron
+    service = LiveService()
+    config = TaskConfig(movements=(("wrist_pron+", (0, 0, 0, 0, 0, 1.0)),), trials=1,
+                        conditions=("kf",))
+    try:
+        with pytest.raises(LiveError, match="^movements: ") as raised:
+            service.start_task("d1", decoder, config, {"kf": LiveParams.kalman(2)},
+                               clock="virtual")
+        assert raised.value.status == 422 and "lacks" in str(raised.value)
+    finally:
+        service.shutdown()

@@ -77,6 +77,10 @@ class Session:
             set_("trial_movements", _strings("trial_movements", self.trial_movements))
         if not isinstance(self.meta, dict):
             raise SessionError(f"meta: expected a JSON object, got {type(self.meta).__name__}")
+        try:  # it travels as JSON (file, API): strict JSON, no NaN or Infinity
+            json.dumps(self.meta, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise SessionError(f"meta: not storable as JSON ({exc})") from None
         _validate(self)
         self.features.flags.writeable = False
         self.kinematics.flags.writeable = False

@@ -76,6 +76,8 @@ def movement_target(label: str) -> np.ndarray:
         name, sign = part[:-1], part[-1:]
         if name not in DOF_NAMES or sign not in "+-":
             raise ValueError(f"movement {label!r}: {part!r} is not a DOF name followed by + or -")
+        if target[DOF_NAMES.index(name)]:
+            raise ValueError(f"movement {label!r}: names {name} twice")
         target[DOF_NAMES.index(name)] = 1.0 if sign == "+" else -1.0
     if not target.any():
         raise ValueError(f"movement {label!r}: moves no DOF")

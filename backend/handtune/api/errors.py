@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..session import SessionError
-from ..store import NotFound, ParamsError, StaleVersion
+from ..store import Busy, NotFound, ParamsError, StaleVersion
 
 log = logging.getLogger(__name__)
 
@@ -139,11 +139,23 @@ def install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI reads a body as JSON only when it is declared so; any other type reaches
+        # the model as raw bytes and fails as "not a dictionary": say what is really wrong.
+        content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        body_errors = [e for e in exc.errors() if tuple(e.get("loc", ()))[:1] == ("body",)]
+        if body_errors and content_type and not (content_type == "application/json"
+                                                 or content_type.endswith("+json")):
+            return error_response(415, f"content-type: expected application/json, got "
+                                       f"{content_type}")
         return error_response(422, _validation_detail(exc))
 
     @app.exception_handler(NotFound)
     async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
         return error_response(404, str(exc))
+
+    @app.exception_handler(Busy)
+    async def _busy(request: Request, exc: Busy) -> JSONResponse:
+        return error_response(409, str(exc))
 
     @app.exception_handler(StaleVersion)
     async def _stale(request: Request, exc: StaleVersion) -> JSONResponse:

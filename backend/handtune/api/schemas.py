@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ..store import GAIN_MAX, THRESHOLD_MAX
 
@@ -17,9 +17,10 @@ Reason = Annotated[str | None, Field(max_length=500, description="why, for the a
 
 
 class Strict(BaseModel):
-    """Request bodies: unknown fields and type coercion (``"5"`` for 5) are refused."""
+    """Request bodies: unknown fields, type coercion (``"5"`` for 5) and non-finite numbers
+    are refused."""
 
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
 # -- parameters ---------------------------------------------------------------------------
@@ -84,8 +85,11 @@ class DofPatch(Strict):
         return out
 
 
+MAX_VERSION = 2**62  # SQLite INTEGER is 64-bit
+
+
 class Revert(Strict):
-    version: int = Field(ge=1)
+    version: int = Field(ge=1, le=MAX_VERSION)
     reason: Reason = None
 
 
@@ -203,6 +207,13 @@ class FrontierRequest(Strict):
     weights: list[Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)]] = Field(
         default_factory=lambda: [0.5, 1.0, 1.5, 2.0, 3.0, 4.0], min_length=1, max_length=16)
     unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+
+    @field_validator("weights")
+    @classmethod
+    def _distinct(cls, weights: list[float]) -> list[float]:
+        if len(set(weights)) != len(weights):
+            raise ValueError("repeated weights: each point would be computed twice")
+        return weights
 
 
 # -- jobs and audit -----------------------------------------------------------------------

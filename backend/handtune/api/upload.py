@@ -58,7 +58,7 @@ async def receive_upload(request: Request, dest: Path, *, max_bytes: int,
         raise ApiError(415, "content-type: multipart/form-data without a boundary")
     declared = request.headers.get("content-length")
     if declared is not None:
-        if not declared.strip().isdigit():
+        if not (declared.strip().isascii() and declared.strip().isdigit()):
             raise ApiError(400, f"content-length: not a number: {declared!r}")
         if int(declared) > max_bytes + MULTIPART_SLACK:
             raise ApiError(413, f"content-length: {int(declared)} bytes declared, more than the "
@@ -86,7 +86,9 @@ async def receive_upload(request: Request, dest: Path, *, max_bytes: int,
         headers = dict(state["headers"])
         _, disposition = parse_options_header(headers.get(b"content-disposition", b""))
         name = disposition.get(b"name", b"").decode("utf-8", "replace")
-        if name == field and not state["found"]:
+        if name == field and state["found"]:
+            raise ApiError(422, f"{field}: given twice; send one file per upload")
+        if name == field:
             state["found"] = True
             raw = disposition.get(b"filename")
             state["filename"] = raw.decode("utf-8", "replace") if raw is not None else None

@@ -240,7 +240,10 @@ class LiveService:
         with self._lock:
             if any(t.state == "running" for t in self._tasks.values()):
                 raise LiveError(409, "task: another task is running; wait for it to finish")
-            plan = make_plan(config, decoder.dof_names_, decoder.rate_hz_)
+            try:
+                plan = make_plan(config, decoder.dof_names_, decoder.rate_hz_)
+            except ValueError as exc:  # a movement this decoder's DOFs cannot show
+                raise LiveError(422, f"movements: {exc}") from None
             run = TaskRun(plan, params)
             task = _Task(secrets.token_hex(6), decoder_id, clock, config, run, _now())
             if clock == "real":

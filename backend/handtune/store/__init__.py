@@ -15,12 +15,13 @@ from .params import (
     patched,
     with_arrays,
 )
-from .store import NotFound, StaleVersion, Store, StoreError, session_summary
+from .store import Busy, NotFound, StaleVersion, Store, StoreError, session_summary
 
 __all__ = [
     "GAIN_MAX",
     "SOURCES",
     "THRESHOLD_MAX",
+    "Busy",
     "DofParams",
     "NotFound",
     "Pair",

@@ -53,6 +53,10 @@ class NotFound(StoreError, LookupError):
         self.kind, self.ident = kind, ident
 
 
+class Busy(StoreError):
+    """A job still works on what the caller wants to delete."""
+
+
 class StaleVersion(StoreError):
     """The caller's parameter version is not the current one."""
 
@@ -269,6 +273,7 @@ class Store:
             decoders = c.execute(
                 "SELECT id, file FROM decoders WHERE session_id = ?", (ident,)
             ).fetchall()
+            self._refuse_if_busy(c, "session", ident, [ident, *(d["id"] for d in decoders)])
             c.execute("DELETE FROM sessions WHERE id = ?", (ident,))
         (self.session_dir / row["file"]).unlink(missing_ok=True)
         for d in decoders:
@@ -278,6 +283,17 @@ class Store:
             for d in decoders:
                 self._decoders.pop(d["id"], None)
         return [d["id"] for d in decoders]
+
+    @staticmethod
+    def _refuse_if_busy(c: Any, kind: str, ident: str, subjects: list[str]) -> None:
+        marks = ", ".join("?" * len(subjects))
+        job = c.execute(
+            f"SELECT id, kind FROM jobs WHERE state IN ('queued', 'running') "
+            f"AND subject IN ({marks}) LIMIT 1", subjects,
+        ).fetchone()
+        if job is not None:
+            raise Busy(f"{kind} {ident!r}: {job['kind']} job {job['id']} is still working on "
+                       "it; wait for it to finish")
 
     # -- decoders --------------------------------------------------------------------------
     def add_decoder(
@@ -371,6 +387,7 @@ class Store:
             row = c.execute("SELECT file FROM decoders WHERE id = ?", (ident,)).fetchone()
             if row is None:
                 raise NotFound("decoder", ident)
+            self._refuse_if_busy(c, "decoder", ident, [ident])
             c.execute("DELETE FROM decoders WHERE id = ?", (ident,))
         (self.decoder_dir / row["file"]).unlink(missing_ok=True)
         with self._cache_lock:

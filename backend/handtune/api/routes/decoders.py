@@ -117,7 +117,7 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
     import anyio
 
     declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > IMPORT_MAX_BYTES:
+    if declared is not None and declared.isascii() and declared.isdigit() and int(declared) > IMPORT_MAX_BYTES:
         raise ApiError(413, f"content-length: {declared} bytes, more than {IMPORT_MAX_BYTES}")
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if content_type not in ("application/json", ""):

@@ -369,8 +369,13 @@ def _condition_params(name: str, decoder_id: str, decoder: Decoder, current: Liv
     if name == "mkf":
         thresholds, gains = default_parameters(decoder.cued_)
         return LiveParams.build(thresholds, gains, version="mkf")
-    if name.startswith("v") and name[1:].isdigit():
-        return live_params(store.params(decoder_id, int(name[1:])), current.top_speed)
+    number = name[1:]
+    if name.startswith("v") and number.isascii() and number.isdigit() and len(number) <= 18:
+        try:
+            return live_params(store.params(decoder_id, int(number)), current.top_speed)
+        except LookupError:
+            raise ApiError(422, f"conditions: decoder {decoder_id} has no parameter version "
+                                f"{int(number)}") from None
     raise ApiError(422, f"conditions: unknown condition {name!r} (expected 'kf', 'mkf', "
                         "'current' or 'v<version>')")
 

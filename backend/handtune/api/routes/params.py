@@ -37,7 +37,7 @@ def parse_if_match(value: str | None) -> int | None:
     text = value.strip()
     text = text.removeprefix("W/")
     text = text.strip('"')
-    if not text.isdigit():
+    if not (text.isascii() and text.isdigit()) or len(text) > 18:
         raise ApiError(412, f"header If-Match: {value!r} is not a parameter version")
     return int(text)
 
@@ -127,6 +127,9 @@ def apply_result(decoder_id: str, body: ApplyResult, store: StoreDep,
         label = f"frontier job {body.job} point {body.point} (intended weight " \
                 f"{chosen['intended_weight']})"
     else:
+        if body.point is not None:
+            raise ApiError(422, f"point: job {body.job!r} is an optimisation, not a frontier; "
+                                "leave point out")
         chosen = result
         label = f"optimize job {body.job} ({result['mode']}, {result['protocol']})"
     new, _ = store.update_params(
