@@ -380,3 +380,20 @@ def test_training_on_a_cue_that_never_moves_is_a_clear_error():
     with pytest.raises(ValueError, match=r"^selection: no channel explains any of the cue in "
                                          r"the 4 training trials"):
         Decoder(channels=3).fit(still)
+
+
+def test_decoder_remembers_its_session_and_scoring_another_is_refused():
+    from handtune.evaluate import optimize_decoder
+
+    session, other = make_session(n_trials=8, seed=0), make_session(n_trials=8, seed=1)
+    assert session.fingerprint() == make_session(n_trials=8, seed=0).fingerprint()
+    assert session.fingerprint() != other.fingerprint()  # same cue, other features
+    decoder = Decoder(channels=4).fit(session, train_trials=[0, 1, 2, 3])
+    again = Decoder.from_json(decoder.to_json())
+    assert again.session_fingerprint_ == decoder.session_fingerprint_ == session.fingerprint()
+    with pytest.raises(ValueError, match="^session: not the one this decoder was trained on"):
+        optimize_decoder(again, other)
+    optimize_decoder(again, other, trials=[4, 5, 6, 7])  # explicit trials: the caller's call
+    older = decoder.to_dict()
+    del older["session_fingerprint"]  # files written before the field existed still load
+    assert Decoder.from_dict(older).session_fingerprint_ is None

@@ -482,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         args.func(args)
-    except (SessionError, CommandError, ValueError, FileNotFoundError) as exc:
+    except (SessionError, CommandError, ValueError, OSError) as exc:  # OSError: files
         print(f"handtune: error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -8,6 +8,7 @@ See ``DESIGN.md``, "Training session file (format 1)".
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import zipfile
@@ -106,6 +107,16 @@ class Session:
     @property
     def duration_s(self) -> float:
         return self.n_samples / self.rate_hz
+
+    def fingerprint(self) -> str:
+        """A short digest that tells this recording from another (its shape, rate, trial
+        bounds, cue and every 16th feature row): a decoder remembers the session it trained
+        on, so that scoring its "test trials" on another session is caught. Milliseconds."""
+        digest = hashlib.blake2b(digest_size=12)
+        digest.update(json.dumps([self.features.shape, self.rate_hz]).encode())
+        for array in (self.trial_bounds, self.kinematics, self.features[::16]):
+            digest.update(np.ascontiguousarray(array).data)
+        return digest.hexdigest()
 
     def channel_counts(self) -> dict[str, int]:
         """Number of channels of each kind, e.g. ``{"neural": 192, "emg": 528}``."""

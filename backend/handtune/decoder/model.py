@@ -55,8 +55,9 @@ class Decoder:
     Fitted attributes: ``lag_`` (samples), ``baseline_`` (C,), ``channels_`` (k indices into
     the session's columns, in selection order), ``kf_``, ``cued_`` (D, 2), ``thresholds_`` and
     ``gains_`` (D, 2, the MKF defaults after fit; the optimiser or a clinician changes them),
-    ``train_trials_``, ``dof_names_``, ``channel_kinds_`` (of all C columns), ``rate_hz_``,
-    ``timings_`` (seconds).
+    ``train_trials_``, ``session_fingerprint_`` (:meth:`Session.fingerprint` of the training
+    session; None for files older than it), ``dof_names_``, ``channel_kinds_`` (of all C
+    columns), ``rate_hz_``, ``timings_`` (seconds).
     """
 
     def __init__(self, channels: int = 48):
@@ -98,6 +99,7 @@ class Decoder:
         self.cued_ = cued_directions(aligned, trials)
         self.thresholds_, self.gains_ = default_parameters(self.cued_)
         self.train_trials_ = trials
+        self.session_fingerprint_ = session.fingerprint()
         self.dof_names_ = session.dof_names
         self.channel_kinds_ = session.channel_kinds
         self.rate_hz_ = session.rate_hz
@@ -169,6 +171,7 @@ class Decoder:
             "thresholds": self.thresholds_.tolist(),
             "gains": self.gains_.tolist(),
             "timings_s": dict(self.timings_),
+            "session_fingerprint": self.session_fingerprint_,
             "kalman": {"A": kf.A_.tolist(), "W": kf.W_.tolist(), "H": kf.H_.tolist(),
                        "Q": kf.Q_.tolist()},
         }
@@ -210,6 +213,10 @@ class Decoder:
         ):
             raise ValueError("decoder: timings_s: expected an object of finite numbers")
         decoder.timings_ = {key: float(value) for key, value in timings.items()}
+        fingerprint = doc.get("session_fingerprint", None)  # absent in older files
+        if fingerprint is not None and not isinstance(fingerprint, str):
+            raise ValueError("decoder: session_fingerprint: expected a string")
+        decoder.session_fingerprint_ = fingerprint
         kalman = doc.get("kalman")
         if not isinstance(kalman, dict):
             raise ValueError("decoder: kalman: expected an object with A, W, H and Q")  # noqa: TRY004

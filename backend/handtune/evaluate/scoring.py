@@ -20,7 +20,14 @@ _STATE_CACHE_SIZE = 8
 
 
 def default_test_trials(decoder: Decoder, session: Session) -> np.ndarray:
-    """The trials the decoder did not train on; all trials when it trained on every one."""
+    """The trials the decoder did not train on; all trials when it trained on every one.
+    Only the decoder's own session has such trials: another one is a ValueError."""
+    own = getattr(decoder, "session_fingerprint_", None)
+    if own is not None and own != session.fingerprint():
+        raise ValueError(
+            "session: not the one this decoder was trained on, so it has no held-out test "
+            "trials; pass the trials to score explicitly"
+        )
     test = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
     return test.astype(np.int64) if len(test) else np.arange(session.n_trials, dtype=np.int64)
 
