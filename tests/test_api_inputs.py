@@ -299,6 +299,9 @@ CASES: list[tuple[str, Callable, int, list[str]]] = [
     ("traces unknown channel", lambda e: e["client"].get(
         f"/api/sessions/{e['sid']}/traces", params={"channels": "3,9999"}), 422,
      ["channels", "9999"]),
+    ("traces channel in Arabic-Indic digits", lambda e: e["client"].get(
+        f"/api/sessions/{e['sid']}/traces", params={"channels": "\u0663,1_0"}), 422,
+     ["query channels", "comma-separated integers"]),
     ("audit since garbage", lambda e: e["client"].get("/api/audit", params={"since": "soon"}),
      422, ["query since", "datetime"]),
     ("simulate unknown preset", lambda e: e["client"].post(
