@@ -313,6 +313,17 @@ def test_mat_variables_are_size_checked_before_loading(tmp_path, monkeypatch):
     monkeypatch.setattr(importers, "MAX_MAT_BYTES", 1_000_000)
     with pytest.raises(importers.ImportFormatError, match="declare 1600000 bytes, more than"):
         importers.import_mat(path)
+    # v7.3 (HDF5, chunked and compressed): the same, from the datasets' declared shapes;
+    # raw signals are exempt (read by rows, never whole).
+    path = tmp_path / "bomb73.mat"
+    with h5py.File(path, "w") as f:
+        f.create_dataset("features", shape=(100, 2000), dtype="f8", compression="gzip")
+        f.create_dataset("emg", shape=(32, 10**6), dtype="f8", compression="gzip")
+    assert path.stat().st_size < 200_000
+    with pytest.raises(importers.ImportFormatError,
+                       match="bomb73.mat: variables other than raw signals declare 1600000 "
+                             "bytes, more than"):
+        importers.import_mat(path)
 
 
 def test_corrupt_v73_file_is_an_import_error(tmp_path):

@@ -80,7 +80,7 @@ _VECTOR_KEYS = {"spike_times", "spike_electrodes"}
 _LAZY_KEYS = {"emg", "neural"}  # raw signals: row-sliced on demand, never loaded whole
 
 
-MAX_MAT_BYTES = DEFAULT_MAX_BYTES  # a v5 file's variables, as declared (8 bytes an element)
+MAX_MAT_BYTES = DEFAULT_MAX_BYTES  # variables read whole, as their file declares them
 
 # what scipy.io.loadmat raises on files that are not MATLAB v5 (some straight from its parser)
 _MAT_ERRORS = (
@@ -157,6 +157,19 @@ def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
         except OSError as exc:
             raise ImportFormatError(f"{path.name}: not a readable MATLAB v7.3 file: {exc}") from None
         with f:
+            # Everything but the raw signals (row-sliced on demand) is read whole: check the
+            # sizes the file declares before reading any of it.
+            declared = sum(
+                f[name].size * f[name].dtype.itemsize
+                for name in f
+                if name not in _LAZY_KEYS and not name.startswith("#")
+                and isinstance(f[name], h5py.Dataset)
+            )
+            if declared > MAX_MAT_BYTES:
+                raise ImportFormatError(
+                    f"{path.name}: variables other than raw signals declare {declared} bytes, "
+                    f"more than the {MAX_MAT_BYTES} allowed"
+                )
             yield {
                 name: _h5_value(f, f[name], name)
                 for name in f
