@@ -471,6 +471,22 @@ def test_cookie_alone_needs_the_own_origin_for_unsafe_methods(tmp_path):
             assert c.delete("/api/sessions/nope",
                             headers={"Origin": own.upper().replace("HTTP", "http")}
                             ).status_code == 404
+            # What the browser itself vouches for (page scripts cannot set Sec-Fetch-Site).
+            assert c.delete("/api/sessions/nope",
+                            headers={"Sec-Fetch-Site": "same-origin"}).status_code == 404
+            assert c.delete("/api/sessions/nope", headers={
+                "Sec-Fetch-Site": "same-site", "Origin": other}).status_code == 403
+            # Behind a reverse proxy that ends TLS: the page is https, the server sees http,
+            # and the proxy passes the public host (or names it in X-Forwarded-Host).
+            assert c.delete("/api/sessions/nope", headers={
+                "Origin": "https://clinic.example.org", "Host": "clinic.example.org"}
+                ).status_code == 404
+            assert c.delete("/api/sessions/nope", headers={
+                "Origin": "https://clinic.example.org",
+                "X-Forwarded-Host": "clinic.example.org"}).status_code == 404
+            assert c.delete("/api/sessions/nope", headers={
+                "Origin": "https://evil.example.org",
+                "X-Forwarded-Host": "clinic.example.org"}).status_code == 403
         with httpx.Client(base_url=running.url) as c:  # scripts: bearer or ?token=, no Origin
             assert c.delete("/api/sessions/nope", headers=running.headers).status_code == 404
             assert c.delete("/api/sessions/nope", headers={**running.headers, "Origin": other}

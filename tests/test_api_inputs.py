@@ -328,7 +328,9 @@ CASES: list[tuple[str, Callable, int, list[str]]] = [
      412, ["If-Match"]),
     ("import with infinite channels", lambda e: _import_with(e, channels=float("inf")), 422,
      ["channels", "integer"]),
-    ("import with rate 0", lambda e: _import_with(e, rate_hz=0), 422, ["rate_hz", "> 0"]),
+    ("import with rate 0", lambda e: _import_with(e, rate_hz=0), 422, ["rate_hz", "outside"]),
+    ("import with a huge trial index", lambda e: _import_with(e, train_trials=[2**63]), 422,
+     ["train_trials", "values must be in"]),
     ("import with a huge channel index", lambda e: _import_with(
         e, selected_channels=[0, 1, 2, 2**70]), 422, ["selected_channels", "values must be in"]),
     ("import with repeated channels", lambda e: _import_with(
@@ -336,7 +338,7 @@ CASES: list[tuple[str, Callable, int, list[str]]] = [
     ("import with negative lag", lambda e: _import_with(e, lag_samples=-100), 422,
      ["lag_samples", "outside"]),
     ("import with NaN timings", lambda e: _import_with(e, timings_s={"a": float("nan")}), 422,
-     ["timings_s", "finite"]),
+     ["timings_s", "seconds"]),
     ("import nested too deeply", lambda e: e["client"].post(
         "/api/decoders/import", content=b"[" * 100_000 + b"]" * 100_000,
         headers={"Content-Type": "application/json"}), 422, ["nested too deeply"]),

@@ -301,18 +301,25 @@ def test_decoder_json_rejects_mismatched_matrices():
     ("field", "value", "message"),
     [
         ("version", True, "version True is not 1"),
-        ("channels", -5, r"channels: -5 is outside \[1, None\]"),
+        ("channels", -5, r"channels: -5 is outside \[1, "),
         ("channels", 3, "channels: 3, but 4 channels are selected"),
         ("channels", float("inf"), "channels: expected an integer"),
         ("channels", "abc", "channels: expected an integer"),
         ("lag_samples", -100, "lag_samples: -100 is outside"),
         ("lag_samples", 10**30, "lag_samples: .* is outside"),
-        ("rate_hz", 0, "rate_hz: expected > 0.0, got 0"),
-        ("rate_hz", -30.0, "rate_hz: expected > 0.0"),
+        ("rate_hz", 0, r"rate_hz: 0 is outside \[0.001, 1000000.0\]"),
+        ("rate_hz", -30.0, "rate_hz: -30.0 is outside"),
+        ("rate_hz", 10**400, "rate_hz: expected a finite number"),
         ("rate_hz", float("nan"), "rate_hz: expected a finite number"),
         ("rate_hz", "nan", "rate_hz: expected a finite number"),
-        ("timings_s", {"a": float("nan")}, "timings_s: expected an object of finite numbers"),
-        ("timings_s", {"a": "x"}, "timings_s: expected an object of finite numbers"),
+        ("timings_s", {"a": float("nan")}, "timings_s: expected an object of seconds"),
+        ("timings_s", {"a": "x"}, "timings_s: expected an object of seconds"),
+        ("timings_s", {"a": 1e308, "b": 1e308}, "timings_s: expected an object of seconds"),
+        ("train_trials", [10**400], r"train_trials: values must be in \[0, "),
+        ("baseline", [10**400] * 10, r"baseline: expected a \(10,\) array of numbers"),
+        ("baseline", [1e300] * 10, "baseline: values beyond"),
+        ("thresholds", [[10**400, 0.2], [0.2, 0.2]], r"thresholds: expected a \(2, 2\) array"),
+        ("thresholds", [[1.0, 0.2], [0.2, 0.2]], r"thresholds: must be finite and in \[0, 1\)"),
         ("selected_channels", [0, 0, 1, 2], "selected_channels: repeated values"),
         ("selected_channels", [0, 1, 2, 2**70], r"selected_channels: values must be in \[0, 10\)"),
         ("selected_channels", [0, 1, 2, 3.5], "selected_channels: expected a list of integers"),
@@ -323,7 +330,8 @@ def test_decoder_json_rejects_mismatched_matrices():
         ("channel_kinds", ["ecg"] * 10, "channel_kinds: unknown"),
         ("cued", [[1, 0], [1, 0]], r"cued: expected a \(2, 2\) array of true/false"),
         ("kalman", [1, 2], "kalman: expected an object with A, W, H and Q"),
-        ("thresholds", [[0.2, 0.2]], r"thresholds and gains: expected shape \(2, 2\)"),
+        ("thresholds", [[0.2, 0.2]], r"thresholds: shape \(1, 2\), expected \(2, 2\)"),
+        ("gains", [[1.0, -1.0], [1.0, 1.0]], "gains"),
     ],
 )
 def test_decoder_json_names_the_bad_field(field, value, message):
@@ -334,12 +342,9 @@ def test_decoder_json_names_the_bad_field(field, value, message):
         Decoder.from_dict(data)
 
 
-def test_decoder_json_refuses_a_filter_without_a_gain():
+def test_decoder_json_names_a_bad_matrix_entry():
     session = make_session(n_trials=8, n_channels=10)
     data = Decoder(channels=4).fit(session).to_dict()
-    data["kalman"]["A"] = [[1e300, 0.0], [0.0, 1.0]]  # the covariance overflows
-    with pytest.raises(ValueError, match="kalman: the filter has no gain"):
-        Decoder.from_dict(data)
     data["kalman"]["A"] = [["a", 0.0], [0.0, 1.0]]
     with pytest.raises(ValueError, match=r"kalman.A: expected a \(2, 2\) array of numbers"):
         Decoder.from_dict(data)

@@ -149,6 +149,20 @@ def test_optimize_decoder_trained_on_everything_warns(tmp_path, capsys, never_cu
     assert "warning" in capsys.readouterr().err
 
 
+def test_optimize_refuses_another_session_and_keeps_the_file(tmp_path, capsys,
+                                                             never_cued_file):
+    other = tmp_path / "other.npz"
+    make_eval_session(n_dofs=3, reps=4, never_cued=(2,), one_way=(1,), seed=6).save(other)
+    path = tmp_path / "decoder.json"
+    assert main(["train", str(never_cued_file), "-o", str(path), "--channels", "10"]) == 0
+    before = path.read_text()
+    capsys.readouterr()
+    assert main(["optimize", str(other), "-d", str(path)]) == 2
+    assert "handtune: error: session: not the one this decoder was trained on" in (
+        capsys.readouterr().err)
+    assert path.read_text() == before
+
+
 def test_frontier_json(capsys, never_cued_file):
     result = run_json(
         capsys,

@@ -324,6 +324,13 @@ def test_mat_variables_are_size_checked_before_loading(tmp_path, monkeypatch):
                        match="bomb73.mat: variables other than raw signals declare 1600000 "
                              "bytes, more than"):
         importers.import_mat(path)
+    # ... also what a cell array refers to, which the cell itself declares as a few refs.
+    path = tmp_path / "cellbomb73.mat"
+    with h5py.File(path, "w") as f:
+        target = f.create_dataset("#refs#/a", shape=(100, 2000), dtype="f8", compression="gzip")
+        f.create_dataset("channel_names", data=np.array([[target.ref]], dtype=h5py.ref_dtype))
+    with pytest.raises(importers.ImportFormatError, match="declare 16000.. bytes, more than"):
+        importers.import_mat(path)
 
 
 def test_corrupt_v73_file_is_an_import_error(tmp_path):

@@ -215,10 +215,12 @@ def _cmd_optimize(args: argparse.Namespace) -> None:
 
     from .decoder import Decoder
     from .evaluate import optimize_decoder, split_trials
+    from .evaluate.scoring import require_own_session
 
     session = load_session(args.session)
     path = Path(args.decoder)
     decoder = Decoder.from_json(path.read_text())
+    require_own_session(decoder, session)
     trials = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
     if len(trials) == 0:
         trials = split_trials(session, args.seed)[1]

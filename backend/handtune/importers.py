@@ -159,12 +159,10 @@ def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
         with f:
             # Everything but the raw signals (row-sliced on demand) is read whole: check the
             # sizes the file declares before reading any of it.
-            declared = sum(
-                f[name].size * f[name].dtype.itemsize
-                for name in f
-                if name not in _LAZY_KEYS and not name.startswith("#")
-                and isinstance(f[name], h5py.Dataset)
-            )
+            sizes: list[int] = []  # every dataset, also those cell arrays refer to (#refs#)
+            f.visititems(lambda name, obj: sizes.append(obj.size * obj.dtype.itemsize)
+                         if isinstance(obj, h5py.Dataset) and name not in _LAZY_KEYS else None)
+            declared = sum(sizes)
             if declared > MAX_MAT_BYTES:
                 raise ImportFormatError(
                     f"{path.name}: variables other than raw signals declare {declared} bytes, "

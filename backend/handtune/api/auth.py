@@ -8,10 +8,13 @@ is redirected to the same address without it, so the token does not stay in the 
 
 SameSite ignores ports: a page served from another port of the same host (another local
 app) is "same-site", so the browser sends it our cookie. A state-changing request (POST,
-PUT, PATCH, DELETE) authenticated by the cookie alone must therefore carry an ``Origin``
-equal to the server's own (``scheme://host[:port]`` from the ``Host`` header), else 403;
-browsers send ``Origin`` on every same-origin fetch / XMLHttpRequest that is not a GET.
-Requests with the bearer header or ``?token=`` are exempt (a script, not a browser).
+PUT, PATCH, DELETE) or a WebSocket authenticated by the cookie alone must therefore come
+from our own origin, else 403 (WebSocket: close 4403): the browser says so with
+``Sec-Fetch-Site: same-origin`` (a header page scripts cannot set), or its ``Origin`` names
+our host and port (the ``Host`` header, or ``X-Forwarded-Host`` behind a reverse proxy).
+The scheme is not compared: behind a proxy that ends TLS the page is ``https`` while the
+server sees ``http``, and one host and port serve one scheme anyway. Requests with the
+bearer header or ``?token=`` are exempt (a script, not a browser).
 """
 
 from __future__ import annotations
@@ -93,6 +96,30 @@ def normal_origin(origin: str) -> str:
     return own_origin(scheme, rest.rstrip("/")) if sep else origin.strip().lower()
 
 
+def _host_port(host: str) -> str:
+    """``host[:port]`` lower case, a default port (80, 443) left out."""
+    host = host.strip().lower()
+    for port in _DEFAULT_PORTS.values():
+        if host.endswith(f":{port}") and not host.endswith("]"):
+            return host[: -len(port) - 1]
+    return host
+
+
+def from_own_origin(headers: Mapping[str, str]) -> bool:
+    """Whether a browser request comes from the page this server serves (see the module's
+    docstring)."""
+    if headers.get("sec-fetch-site") == "same-origin":
+        return True
+    origin = headers.get("origin")
+    if not origin or "://" not in origin:
+        return False
+    ours = {_host_port(headers.get("host", ""))}
+    forwarded = headers.get("x-forwarded-host")
+    if forwarded:
+        ours.add(_host_port(forwarded.split(",")[0]))
+    return _host_port(normal_origin(origin).partition("://")[2]) in ours
+
+
 def token_ok(expected: str, presented: str | None) -> bool:
     return presented is not None and secrets.compare_digest(
         presented.encode(), expected.encode()
@@ -141,23 +168,22 @@ class TokenMiddleware:
                            and presented_token(conn.headers, {}, {}) is None)
         # A WebSocket handshake is a GET, but cross-site WebSocket hijacking reads the live
         # stream with the cookie: browsers always send Origin there, so check it too.
-        if via_cookie_only and (scope["type"] == "websocket"
-                                or scope["method"].upper() in UNSAFE_METHODS):
+        unsafe = scope["type"] == "websocket" or scope["method"].upper() in UNSAFE_METHODS
+        if via_cookie_only and unsafe and not from_own_origin(conn.headers):
             origin = conn.headers.get("origin")
             expected = own_origin(scope.get("scheme", "http"), conn.headers.get("host", ""))
-            if origin is None or normal_origin(origin) != expected:
-                if scope["type"] == "websocket":
-                    await send({"type": "websocket.close", "code": 4403,
-                                "reason": "cross-origin request refused"})
-                    return
-                response = error_response(
-                    403, f"cross-origin request refused: Origin {origin or '(none)'} does not "
-                    f"match {expected}; a request authenticated by the cookie alone must come "
-                    "from the dashboard's own origin (scripts: send 'Authorization: Bearer "
-                    "<token>')",
-                )
-                await response(scope, receive, send)
+            if scope["type"] == "websocket":
+                await send({"type": "websocket.close", "code": 4403,
+                            "reason": "cross-origin request refused"})
                 return
+            response = error_response(
+                403, f"cross-origin request refused: Origin {origin or '(none)'} does not "
+                f"match {expected}; a request authenticated by the cookie alone must come "
+                "from the dashboard's own origin (scripts: send 'Authorization: Bearer "
+                "<token>')",
+            )
+            await response(scope, receive, send)
+            return
         if not ok and not is_public(path):
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 4401, "reason": "unauthorized"})

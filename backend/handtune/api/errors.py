@@ -14,6 +14,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..session import SessionError
 from ..store import Busy, NotFound, ParamsError, StaleVersion
+from .text import is_json
 
 log = logging.getLogger(__name__)
 
@@ -141,10 +142,9 @@ def install_handlers(app: FastAPI) -> None:
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
         # FastAPI reads a body as JSON only when it is declared so; any other type reaches
         # the model as raw bytes and fails as "not a dictionary": say what is really wrong.
-        content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        content_type = request.headers.get("content-type", "")
         body_errors = [e for e in exc.errors() if tuple(e.get("loc", ()))[:1] == ("body",)]
-        if body_errors and content_type and not (content_type == "application/json"
-                                                 or content_type.endswith("+json")):
+        if body_errors and content_type and not is_json(content_type):
             return error_response(415, f"content-type: expected application/json, got "
                                        f"{content_type}")
         return error_response(422, _validation_detail(exc))

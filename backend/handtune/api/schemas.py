@@ -139,6 +139,9 @@ class SessionOut(BaseModel):
     file: str | None = Field(description="the uploaded file's name (sanitised); None if simulated")
     source: Literal["upload", "simulate", "demo"]
     size_bytes: int
+    fingerprint: str | None = Field(None, description=(
+        "Session.fingerprint(): a decoder file's session_fingerprint names this session "
+        "(None for sessions stored before it existed)"))
     meta: dict[str, Any]
 
 

@@ -13,6 +13,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import Request
 
 from .errors import ApiError
+from .text import ascii_int
 
 MULTIPART_SLACK = 64 * 1024  # boundaries, part headers and small fields around the file
 OTHER_FIELDS_MAX = 64 * 1024
@@ -58,10 +59,11 @@ async def receive_upload(request: Request, dest: Path, *, max_bytes: int,
         raise ApiError(415, "content-type: multipart/form-data without a boundary")
     declared = request.headers.get("content-length")
     if declared is not None:
-        if not (declared.strip().isascii() and declared.strip().isdigit()):
+        size = ascii_int(declared)
+        if size is None:
             raise ApiError(400, f"content-length: not a number: {declared!r}")
-        if int(declared) > max_bytes + MULTIPART_SLACK:
-            raise ApiError(413, f"content-length: {int(declared)} bytes declared, more than the "
+        if size > max_bytes + MULTIPART_SLACK:
+            raise ApiError(413, f"content-length: {size} bytes declared, more than the "
                                 f"{max_bytes} allowed (settings.upload_max_bytes)")
 
     state: dict = {"headers": [], "field": b"", "value": b"", "target": None, "size": 0,

@@ -18,6 +18,8 @@ from .selection import select_channels
 DECODER_FORMAT = "handtune-decoder"
 DECODER_VERSION = 1
 MAX_LAG_SAMPLES = 10_000  # a reaction lag of minutes is no lag
+MAX_MAGNITUDE = 1e15  # of any stored number: features are uV or Hz, their covariances squared
+MAX_INDEX = 2**62  # trial and channel indices (SQLite's and numpy's integers hold them)
 
 
 def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +202,7 @@ class Decoder:
             raise ValueError(f"decoder: channels: {channels}, but {k} channels are selected")
         decoder = cls(channels=channels)
         decoder.lag_ = doc.integer("lag_samples", low=0, high=MAX_LAG_SAMPLES)
-        decoder.rate_hz_ = doc.number("rate_hz", low=0.0, low_open=True)
+        decoder.rate_hz_ = doc.number("rate_hz", low=1e-3, high=1e6)
         decoder.dof_names_, decoder.channel_kinds_ = dof_names, kinds
         decoder.baseline_ = doc.array("baseline", (n_channels,))
         decoder.channels_ = selected
@@ -208,10 +210,9 @@ class Decoder:
         decoder.cued_ = doc.flags("cued", (d, 2))
         timings = doc.get("timings_s", {})
         if not isinstance(timings, dict) or not all(
-            isinstance(key, str) and _is_number(value) and np.isfinite(value)
-            for key, value in timings.items()
+            isinstance(key, str) and _finite(value, 0.0, 1e6) for key, value in timings.items()
         ):
-            raise ValueError("decoder: timings_s: expected an object of finite numbers")
+            raise ValueError("decoder: timings_s: expected an object of seconds in [0, 1e6]")
         decoder.timings_ = {key: float(value) for key, value in timings.items()}
         fingerprint = doc.get("session_fingerprint", None)  # absent in older files
         if fingerprint is not None and not isinstance(fingerprint, str):
@@ -230,9 +231,11 @@ class Decoder:
         decoder.thresholds_ = np.zeros((d, 2))
         decoder.gains_ = np.ones((d, 2))
         try:
-            decoder.set_parameters(doc.get("thresholds"), doc.get("gains"))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"decoder: {exc}") from None
+            decoder.set_parameters(doc.array("thresholds", (d, 2)), doc.array("gains", (d, 2)))
+        except ValueError as exc:
+            message = str(exc)
+            raise ValueError(message if message.startswith("decoder:") else
+                             f"decoder: {message}") from None
         return decoder
 
     @classmethod
@@ -246,8 +249,14 @@ class Decoder:
         return cls.from_dict(data)
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+def _finite(value: Any, low: float, high: float) -> bool:
+    """A JSON number (not a bool) in [low, high]; a Python int of any size is fine to test."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return low <= float(value) <= high
+    except OverflowError:
+        return False
 
 
 class _Document:
@@ -266,20 +275,20 @@ class _Document:
             return default[0]
         raise self._fail(key, "missing")
 
-    def integer(self, key: str, low: int | None = None, high: int | None = None) -> int:
+    def integer(self, key: str, low: int = 0, high: int = MAX_INDEX) -> int:
         value = self.get(key)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self._fail(key, f"expected an integer, got {str(value)[:40]!r}")
-        if (low is not None and value < low) or (high is not None and value > high):
-            raise self._fail(key, f"{value} is outside [{low}, {high}]")
+        if not low <= value <= high:
+            raise self._fail(key, f"{str(value)[:40]} is outside [{low}, {high}]")
         return value
 
-    def number(self, key: str, low: float, low_open: bool = False) -> float:
+    def number(self, key: str, low: float, high: float) -> float:
         value = self.get(key)
-        if not _is_number(value) or not np.isfinite(value):
+        if not _finite(value, -np.inf, np.inf) or not np.isfinite(float(value)):
             raise self._fail(key, f"expected a finite number, got {str(value)[:40]!r}")
-        if value < low or (low_open and value == low):
-            raise self._fail(key, f"expected {'>' if low_open else '>='} {low}, got {value}")
+        if not low <= float(value) <= high:
+            raise self._fail(key, f"{value} is outside [{low}, {high}]")
         return float(value)
 
     def integers(self, key: str, high: int | None = None, empty_ok: bool = True) -> np.ndarray:
@@ -291,8 +300,9 @@ class _Document:
             raise self._fail(key, "expected a list of integers")
         if not values and not empty_ok:
             raise self._fail(key, "empty")
-        if any(v < 0 or (high is not None and v >= high) for v in values):
-            raise self._fail(key, f"values must be in [0, {high if high is not None else '...'})")
+        high = MAX_INDEX if high is None else high
+        if any(v < 0 or v >= high for v in values):
+            raise self._fail(key, f"values must be in [0, {high})")
         if len(set(values)) != len(values):
             raise self._fail(key, "repeated values")
         return np.asarray(values, dtype=np.int64)
@@ -315,12 +325,14 @@ class _Document:
         value = self.get(key)
         try:
             array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise self._fail(key, f"expected a {shape} array of numbers") from None
         if array.shape != shape:
             raise self._fail(key, f"shape {array.shape}, expected {shape}")
         if not np.all(np.isfinite(array)):
             raise self._fail(key, f"{int(np.sum(~np.isfinite(array)))} non-finite values")
+        if np.any(np.abs(array) > MAX_MAGNITUDE):
+            raise self._fail(key, f"values beyond +-{MAX_MAGNITUDE:g}")
         return array
 
     def flags(self, key: str, shape: tuple[int, ...]) -> np.ndarray:

@@ -19,15 +19,22 @@ from .metrics import HOLD_WINDOW, Scores, score_output
 _STATE_CACHE_SIZE = 8
 
 
-def default_test_trials(decoder: Decoder, session: Session) -> np.ndarray:
-    """The trials the decoder did not train on; all trials when it trained on every one.
-    Only the decoder's own session has such trials: another one is a ValueError."""
+def require_own_session(decoder: Decoder, session: Session) -> None:
+    """ValueError unless ``session`` is the one the decoder trained on (as far as its
+    fingerprint tells; decoders from older files have none): only that session has held-out
+    trials."""
     own = getattr(decoder, "session_fingerprint_", None)
     if own is not None and own != session.fingerprint():
         raise ValueError(
             "session: not the one this decoder was trained on, so it has no held-out test "
             "trials; pass the trials to score explicitly"
         )
+
+
+def default_test_trials(decoder: Decoder, session: Session) -> np.ndarray:
+    """The trials the decoder did not train on; all trials when it trained on every one.
+    Only the decoder's own session has such trials (:func:`require_own_session`)."""
+    require_own_session(decoder, session)
     test = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
     return test.astype(np.int64) if len(test) else np.arange(session.n_trials, dtype=np.int64)
 

@@ -85,6 +85,7 @@ def session_summary(session: Session) -> dict[str, Any]:
         "movements": list(dict.fromkeys(session.movements())),
         "rate_hz": session.rate_hz,
         "duration_s": round(session.duration_s, 3),
+        "fingerprint": session.fingerprint(),
         "meta": meta,
     }
 

@@ -15,6 +15,7 @@ from .. import work
 from ..deps import ActorDep, JobsDep, StoreDep
 from ..errors import ApiError
 from ..schemas import DecoderOut, Job, TrainRequest
+from ..text import ascii_int, is_json
 
 router = APIRouter(tags=["decoders"])
 
@@ -116,11 +117,11 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
     its session when that session is in this store and fits."""
     import anyio
 
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isascii() and declared.isdigit() and int(declared) > IMPORT_MAX_BYTES:
+    declared = ascii_int(request.headers.get("content-length", ""))
+    if declared is not None and declared > IMPORT_MAX_BYTES:
         raise ApiError(413, f"content-length: {declared} bytes, more than {IMPORT_MAX_BYTES}")
-    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if content_type not in ("application/json", ""):
+    content_type = request.headers.get("content-type", "")
+    if content_type and not is_json(content_type):
         raise ApiError(415, f"content-type: expected application/json, got {content_type}")
     chunks, size = [], 0
     async for chunk in request.stream():
@@ -135,9 +136,11 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
         if session_id is not None:
             try:
                 session = store.get_session(session_id)
+                own = decoder.session_fingerprint_
                 if (session["n_channels"] != len(decoder.baseline_)
                         or tuple(session["dof_names"]) != tuple(decoder.dof_names_)
-                        or decoder.train_trials_.max() >= session["n_trials"]):
+                        or decoder.train_trials_.max() >= session["n_trials"]
+                        or (own is not None and session.get("fingerprint") not in (None, own))):
                     session_id = None
                 else:
                     test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)

@@ -34,6 +34,7 @@ from ..deps import StoreDep
 from ..errors import ApiError
 from ..schemas import Strict
 from ..settings import Settings
+from ..text import ascii_int
 
 log = logging.getLogger(__name__)
 
@@ -369,13 +370,13 @@ def _condition_params(name: str, decoder_id: str, decoder: Decoder, current: Liv
     if name == "mkf":
         thresholds, gains = default_parameters(decoder.cued_)
         return LiveParams.build(thresholds, gains, version="mkf")
-    number = name[1:]
-    if name.startswith("v") and number.isascii() and number.isdigit() and len(number) <= 18:
+    version = ascii_int(name[1:]) if name.startswith("v") else None
+    if version is not None:
         try:
-            return live_params(store.params(decoder_id, int(number)), current.top_speed)
+            return live_params(store.params(decoder_id, version), current.top_speed)
         except LookupError:
             raise ApiError(422, f"conditions: decoder {decoder_id} has no parameter version "
-                                f"{int(number)}") from None
+                                f"{version}") from None
     raise ApiError(422, f"conditions: unknown condition {name!r} (expected 'kf', 'mkf', "
                         "'current' or 'v<version>')")
 

@@ -14,6 +14,7 @@ from ...store import ParamSet, params_from_dicts, patched, with_arrays
 from ..deps import ActorDep, StoreDep
 from ..errors import ApiError
 from ..schemas import ApplyResult, DofPatch, HistoryEntry, Params, ParamsPut, Revert
+from ..text import ascii_int
 
 router = APIRouter(tags=["params"])
 # get/put/patch are ``async`` (a slider being dragged is the latency-critical path): GET reads
@@ -36,10 +37,10 @@ def parse_if_match(value: str | None) -> int | None:
         return None
     text = value.strip()
     text = text.removeprefix("W/")
-    text = text.strip('"')
-    if not (text.isascii() and text.isdigit()) or len(text) > 18:
+    version = ascii_int(text.strip('"'))
+    if version is None:
         raise ApiError(412, f"header If-Match: {value!r} is not a parameter version")
-    return int(text)
+    return version
 
 
 @router.get("/api/decoders/{decoder_id}/params", response_model=Params)

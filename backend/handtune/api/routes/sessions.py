@@ -20,6 +20,7 @@ from .. import work
 from ..deps import JobsDep, SettingsDep, StoreDep
 from ..errors import ApiError
 from ..schemas import SessionOut, SimulateRequest, Traces
+from ..text import ascii_int
 from ..upload import receive_upload
 
 router = APIRouter(tags=["sessions"])
@@ -158,10 +159,9 @@ def delete_session(session_id: str, store: StoreDep) -> Response:
 def _channel_list(text: str | None, n_channels: int) -> list[int]:
     if not text:
         return []
-    parts = [part.strip() for part in text.split(",") if part.strip()]
-    if not all(part.isascii() and part.isdigit() for part in parts):  # not "٣" or "1_0"
+    channels = [ascii_int(part, 9) for part in text.split(",") if part.strip()]
+    if None in channels:
         raise ApiError(422, f"query channels: expected comma-separated integers, got {text!r}")
-    channels = [int(part) for part in parts]
     if len(channels) > MAX_TRACE_CHANNELS:
         raise ApiError(422, f"query channels: at most {MAX_TRACE_CHANNELS}, got {len(channels)}")
     bad = [c for c in channels if not 0 <= c < n_channels]
