@@ -149,7 +149,11 @@ def tune_parameters(
     inner_train, inner_test = split_trials(session, seed, trials=decoder.train_trials_)
     if len(inner_train) == 0 or len(inner_test) == 0:
         raise ValueError("nested protocol: no movement has 2 or more training trials to split again")
-    inner = Decoder(channels=decoder.channels).fit(session, inner_train)
+    try:
+        inner = Decoder(channels=decoder.channels).fit(session, inner_train)
+    except ValueError as exc:
+        raise ValueError(f"nested protocol: the inner training trials {inner_train.tolist()} "
+                         f"cannot train a decoder ({exc})") from None
     result = optimize_decoder(inner, session, inner_test, window=window, progress=progress,
                               **options)
     thresholds, gains = _transfer(result, inner, decoder)
