@@ -214,15 +214,13 @@ def _cmd_optimize(args: argparse.Namespace) -> None:
     import numpy as np
 
     from .decoder import Decoder
-    from .evaluate import optimize_decoder, split_trials
-    from .evaluate.scoring import require_own_session
+    from .evaluate import default_test_trials, optimize_decoder, split_trials
 
     session = load_session(args.session)
     path = Path(args.decoder)
     decoder = Decoder.from_json(path.read_text())
-    require_own_session(decoder, session)
-    trials = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
-    if len(trials) == 0:
+    trials = default_test_trials(decoder, session)  # refuses another session
+    if np.isin(trials, decoder.train_trials_).all():  # trained on every trial
         trials = split_trials(session, args.seed)[1]
         print(
             f"handtune: warning: the decoder trained on every trial; optimising on the seed-"

@@ -77,29 +77,12 @@ def presented_token(headers: Mapping[str, str], query: Mapping[str, str],
 
 
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
-_DEFAULT_PORTS = {"http": "80", "https": "443"}
-
-
-def own_origin(scheme: str, host: str) -> str:
-    """``scheme://host[:port]`` as a browser writes it in ``Origin`` (lower case, default
-    port left out); ``ws``/``wss`` count as ``http``/``https``."""
-    scheme = {"ws": "http", "wss": "https"}.get(scheme.lower(), scheme.lower())
-    host = host.strip().lower()
-    default = _DEFAULT_PORTS.get(scheme)
-    if default is not None and host.endswith(f":{default}") and not host.endswith("]"):
-        host = host[: -len(default) - 1]
-    return f"{scheme}://{host}"
-
-
-def normal_origin(origin: str) -> str:
-    scheme, sep, rest = origin.strip().partition("://")
-    return own_origin(scheme, rest.rstrip("/")) if sep else origin.strip().lower()
 
 
 def _host_port(host: str) -> str:
     """``host[:port]`` lower case, a default port (80, 443) left out."""
-    host = host.strip().lower()
-    for port in _DEFAULT_PORTS.values():
+    host = host.strip().lower().rstrip("/")
+    for port in ("80", "443"):
         if host.endswith(f":{port}") and not host.endswith("]"):
             return host[: -len(port) - 1]
     return host
@@ -110,14 +93,14 @@ def from_own_origin(headers: Mapping[str, str]) -> bool:
     docstring)."""
     if headers.get("sec-fetch-site") == "same-origin":
         return True
-    origin = headers.get("origin")
-    if not origin or "://" not in origin:
+    _, sep, origin = (headers.get("origin") or "").partition("://")
+    if not sep:
         return False
     ours = {_host_port(headers.get("host", ""))}
     forwarded = headers.get("x-forwarded-host")
     if forwarded:
         ours.add(_host_port(forwarded.split(",")[0]))
-    return _host_port(normal_origin(origin).partition("://")[2]) in ours
+    return _host_port(origin) in ours
 
 
 def token_ok(expected: str, presented: str | None) -> bool:
@@ -171,7 +154,9 @@ class TokenMiddleware:
         unsafe = scope["type"] == "websocket" or scope["method"].upper() in UNSAFE_METHODS
         if via_cookie_only and unsafe and not from_own_origin(conn.headers):
             origin = conn.headers.get("origin")
-            expected = own_origin(scope.get("scheme", "http"), conn.headers.get("host", ""))
+            scheme = scope.get("scheme", "http")
+            scheme = {"ws": "http", "wss": "https"}.get(scheme, scheme)
+            expected = f"{scheme}://{conn.headers.get('host', '')}"
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 4403,
                             "reason": "cross-origin request refused"})

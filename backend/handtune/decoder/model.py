@@ -228,14 +228,11 @@ class Decoder:
         if not (np.all(np.isfinite(decoder.kf_.gains_))
                 and np.all(np.isfinite(decoder.kf_.transitions_))):
             raise ValueError("decoder: kalman: the filter has no gain (its matrices overflow)")
-        decoder.thresholds_ = np.zeros((d, 2))
-        decoder.gains_ = np.ones((d, 2))
+        thresholds, gains = doc.array("thresholds", (d, 2)), doc.array("gains", (d, 2))
         try:
-            decoder.set_parameters(doc.array("thresholds", (d, 2)), doc.array("gains", (d, 2)))
+            decoder.set_parameters(thresholds, gains)  # their ranges
         except ValueError as exc:
-            message = str(exc)
-            raise ValueError(message if message.startswith("decoder:") else
-                             f"decoder: {message}") from None
+            raise ValueError(f"decoder: {exc}") from None
         return decoder
 
     @classmethod
