@@ -301,7 +301,7 @@ def test_training_failure_stores_nothing(server, session_bytes, monkeypatch):
     monkeypatch.undo()
 
     store = running.app.state.store
-    monkeypatch.setattr(store, "_insert_version", explode)  # dies after the file was written
+    monkeypatch.setattr(store.parameters, "insert_version", explode)  # dies after the file was written
     job = wait_job(c, c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8})
                    .json()["id"])
     assert job["state"] == "failed" and "killed mid-way" in job["message"]

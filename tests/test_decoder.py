@@ -141,7 +141,7 @@ def test_against_neural_decoding_kalman_filter_decoder():
 
 # -- channel selection ---------------------------------------------------------------------
 def direct_gram_schmidt(x, z, k):
-    """The selection written out on the data, as DESIGN.md states it."""
+    """The selection written out on the data, as docs/design.md, "Channel selection", states it."""
     x = x - x.mean(axis=0)
     z = z - z.mean(axis=0)
     z = z / np.linalg.norm(z, axis=0)

@@ -1,4 +1,4 @@
-"""Trial split and metrics (DESIGN.md, "Split" and "Metrics")."""
+"""Trial split and metrics (docs/design.md, "Split" and "Metrics")."""
 
 from __future__ import annotations
 

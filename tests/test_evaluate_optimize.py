@@ -1,4 +1,4 @@
-"""The cached scorer and the per-DOF optimiser (DESIGN.md, "Optimisation")."""
+"""The cached scorer and the per-DOF optimiser (docs/design.md, "Optimisation")."""
 
 from __future__ import annotations
 

@@ -17,7 +17,6 @@ from websockets.sync.client import connect
 from handtune.api import Settings
 from handtune.api.server import serve_in_thread
 from handtune.decoder import modify
-from handtune.live import LiveParams
 
 KEYS = {"t", "seq", "raw", "output", "command", "target"}
 
@@ -244,26 +243,6 @@ def test_viewer_runs_on_its_port_and_refuses_a_taken_one(tmp_path):
     ) as client:
         assert client.get("/api/viewer").json() == {"url": f"http://127.0.0.1:{free}/"}
         assert httpx.get(f"http://127.0.0.1:{free}/", timeout=10).status_code == 200
-
-
-def test_task_reference_conditions_ignore_the_clinicians_modes():
-    """'kf' is the unmodified filter and 'mkf' the paper's defaults, both with position
-    control, even when the clinician made every DOF velocity-controlled."""
-    from handtune.api.routes.live import _condition_params
-    from live_support import tiny_decoder
-
-    decoder, _ = tiny_decoder()
-    current = LiveParams.build(np.full((2, 2), 0.4), np.full((2, 2), 1.7),
-                               modes=["velocity", "velocity"], top_speed=2.5, version=5)
-    kf = _condition_params("kf", "d", decoder, current, store=None)
-    assert kf.version == "kf" and not kf.velocity.any()
-    np.testing.assert_array_equal(kf.thresholds, np.zeros((2, 2)))
-    np.testing.assert_array_equal(kf.gains, np.ones((2, 2)))
-    mkf = _condition_params("mkf", "d", decoder, current, store=None)
-    assert mkf.version == "mkf" and not mkf.velocity.any()
-    np.testing.assert_array_equal(mkf.thresholds, np.full((2, 2), 0.2))
-    np.testing.assert_array_equal(mkf.gains, np.where(decoder.cued_, 1.0, 0.0))
-    assert _condition_params("current", "d", decoder, current, store=None) is current
 
 
 def test_websocket_with_the_cookie_alone_needs_the_own_origin(server):

@@ -43,12 +43,14 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
 def _cmd_train(args: argparse.Namespace) -> None:
     from .decoder import Decoder
-    from .evaluate import split_trials
+    from .evaluate import fit_on_split
 
     session = load_session(args.session)
     started = time.perf_counter()
-    train = None if args.all_trials else split_trials(session, seed=args.seed)[0]
-    decoder = Decoder(channels=args.channels).fit(session, train_trials=train)
+    if args.all_trials:
+        decoder = Decoder(channels=args.channels).fit(session)
+    else:
+        decoder = fit_on_split(session, channels=args.channels, seed=args.seed)[0]
     elapsed = time.perf_counter() - started
     Path(args.output).write_text(decoder.to_json())
     kinds = [session.channel_kinds[c] for c in decoder.channels_]
@@ -263,15 +265,11 @@ def _weights(text: str) -> tuple[float, ...]:
 
 
 def _cmd_frontier(args: argparse.Namespace) -> None:
-    from .decoder import Decoder
-    from .evaluate import DEFAULT_WEIGHTS, frontier, split_trials
+    from .evaluate import DEFAULT_WEIGHTS, fit_on_split, frontier
 
     session = load_session(args.session)
-    train, test = split_trials(session, args.seed)
-    if len(train) == 0:
-        raise CommandError("split: no movement has 2 or more trials, so nothing to train on")
     started = time.perf_counter()
-    decoder = Decoder(channels=args.channels).fit(session, train)
+    decoder, train, test = fit_on_split(session, channels=args.channels, seed=args.seed)
     train_s = time.perf_counter() - started
     result = frontier(
         decoder, session, test, weights=args.weights or DEFAULT_WEIGHTS, refine=args.refine

@@ -2,7 +2,7 @@
 
 A session is what the participant produced while mimicking cued hand movements: feature
 samples (firing rates, EMG MAV) at ``rate_hz`` beside the cued kinematics, cut into trials.
-See ``DESIGN.md``, "Training session file (format 1)".
+See ``docs/design.md``, "Training session file (format 1)", and ``docs/formats.md``.
 """
 
 from __future__ import annotations
@@ -18,15 +18,10 @@ from typing import Any
 import numpy as np
 
 from .files import write_atomic
+from .movements import DOF_NAMES, movement_label
 
-DOF_NAMES: tuple[str, ...] = (
-    "thumb_flex",
-    "thumb_abd",
-    "index_flex",
-    "middle_flex",
-    "wrist_flex",
-    "wrist_pron",
-)
+__all__ = ["CHANNEL_KINDS", "DOF_NAMES", "Session", "SessionError", "load_session"]
+
 CHANNEL_KINDS: tuple[str, ...] = ("neural", "emg")
 FORMAT_VERSION = 1
 DEFAULT_MAX_BYTES = 2 * 1024**3  # decompressed arrays; a standard session is ~75 MB
@@ -127,7 +122,7 @@ class Session:
     def segments(self) -> np.ndarray:
         """(N, 2) sample ranges that partition the session, one per trial.
 
-        Trial i owns its cue window and half the rest on each side (DESIGN.md, "Trial
+        Trial i owns its cue window and half the rest on each side (docs/design.md, "Trial
         segments"): from the midpoint between the previous stop and its start to the midpoint
         between its stop and the next start; the first from 0, the last to the end.
         """
@@ -158,12 +153,7 @@ class Session:
         for start, stop in self.trial_bounds:
             window = self.kinematics[start:stop]
             peak = window[np.argmax(np.abs(window), axis=0), np.arange(self.n_dofs)]
-            parts = [
-                f"{name}{'+' if value > 0 else '-'}"
-                for name, value in zip(self.dof_names, peak)
-                if value != 0.0
-            ]
-            labels.append(" ".join(parts) if parts else "rest")
+            labels.append(movement_label(peak, self.dof_names))
         return tuple(labels)
 
     def aligned(self, lag: int) -> Session:

@@ -1,5 +1,5 @@
-// The six DOFs, their sign conventions (DESIGN.md, "The six DOFs and their signs") and the
-// parameter bounds the API enforces.
+// The six DOFs, their sign conventions (docs/design.md, "The six DOFs and their signs") and the
+// sliders' steps; their bounds are set from the server's GET /api/limits (limits.js).
 
 export const DOF_LABELS = {
   thumb_flex: { title: "Thumb flexion", pos: "flexion", neg: "extension" },
@@ -14,10 +14,10 @@ export function dofLabel(name) {
   return DOF_LABELS[name] || { title: name, pos: "positive", neg: "negative" };
 }
 
-// Thresholds live in [0, 0.95), gains in [0, 10] (issue 5); the slider stops just below 0.95.
+// min and max are the server's (loadLimits fills them in before any slider is made).
 export const BOUNDS = {
-  threshold: { min: 0, max: 0.94, step: 0.01, digits: 2 },
-  gain: { min: 0, max: 10, step: 0.05, digits: 2 },
+  threshold: { min: NaN, max: NaN, step: 0.01, digits: 2 },
+  gain: { min: NaN, max: NaN, step: 0.05, digits: 2 },
 };
 
 export const DIRECTIONS = ["pos", "neg"];

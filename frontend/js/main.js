@@ -2,9 +2,11 @@
 // load sessions and decoders, and open on the main screen — Tune beside the live hand — when a
 // decoder exists, else on Sessions. Views are addressed by the hash (#sessions, #tune, ...).
 
+import { pollDriving, runningDecoder, setupDriving } from "./driving.js";
 import { setupEvaluate } from "./evaluate.js";
 import { setupFrontier } from "./frontier.js";
 import { setupHistory } from "./history.js";
+import { loadLimits } from "./limits.js";
 import { setupLive } from "./live.js";
 import { setupOptimise } from "./optimise.js";
 import { setupSessions } from "./sessions.js";
@@ -82,11 +84,15 @@ async function boot() {
   setupEvaluate();
   setupLive();
   setupTask();
+  setupDriving();
   try {
-    await Promise.all([refreshSessions(), refreshDecoders()]);
+    await loadLimits(); // before any field or slider is offered
+    await Promise.all([refreshSessions(), refreshDecoders(), pollDriving()]);
     clearError("global-error");
+    // Tune opens the decoder that drives the hand, else the newest.
     const latest = state.decoders[state.decoders.length - 1];
-    if (latest) await selectDecoder(latest.id);
+    const id = runningDecoder() || (latest && latest.id);
+    if (id) await selectDecoder(id);
   } catch (err) {
     showGlobalError(err);
   }

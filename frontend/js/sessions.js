@@ -167,12 +167,10 @@ function setupSimulate() {
   $("#simulate-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
     $("#simulate-status").textContent = "";
-    const seed = Number($("#simulate-seed").value);
-    const trials = Number($("#simulate-trials").value);
-    const hold = Number($("#simulate-hold").value);
-    if (!Number.isInteger(seed) || seed < 0) return showError("simulate-error", new Error("Seed: a whole number ≥ 0."));
-    if (!Number.isInteger(trials) || trials < 1) return showError("simulate-error", new Error("Trials per movement: a whole number ≥ 1."));
-    if (!(hold > 0)) return showError("simulate-error", new Error("Hold: a number of seconds > 0."));
+    const fields = ["#simulate-seed", "#simulate-trials", "#simulate-hold"].map((id) => readField($(id)));
+    const bad = fields.find((f) => !f.ok);
+    if (bad) return showError("simulate-error", new Error(bad.message));
+    const [seed, trials, hold] = fields.map((f) => f.value);
     await guarded($("#simulate-button"), "simulate-error", async () => {
       $("#simulate-status").textContent = "Simulating…";
       const answer = await post("/api/sessions/simulate", { preset: $("#simulate-preset").value, seed, trials, hold_s: hold });

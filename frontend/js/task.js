@@ -2,13 +2,18 @@
 // scores per condition (intended RMSE, unintended RMSE, hold duration).
 
 import { get, post } from "./api.js";
+import { readField } from "./limits.js";
 import { sessionById, state } from "./state.js";
 import { $, fmt, guarded, h, progressLine, showError } from "./ui.js";
 
 const TITLES = { kf: "plain KF", current: "current parameters", mkf: "default MKF" };
 
 function readForm() {
-  const num = (id) => Number($(id).value);
+  const num = (id) => {
+    const field = readField($(id));
+    if (!field.ok) throw new Error(field.message);
+    return field.value;
+  };
   const body = {
     decoder: state.decoderId,
     trials: num("#task-trials"),
@@ -26,9 +31,6 @@ function readForm() {
       throw new Error("Movements: this decoder's training session is not in the store; use the paper's 16.");
     }
     body.movements = session.movements.filter((m) => m && m !== "rest");
-  }
-  for (const [key, label] of [["trials", "Trials per movement"], ["duration_s", "Trial duration"], ["rest_s", "Rest"], ["target", "Target"], ["window", "Window"]]) {
-    if (!Number.isFinite(body[key])) throw new Error(`${label}: enter a number.`);
   }
   if (!body.conditions.length) throw new Error("Conditions: tick at least one.");
   return body;

@@ -1,5 +1,6 @@
 // Train view: channels and seed, a training job with progress, the resulting decoder's lag and
-// selected channels by kind; export, import and delete of decoders.
+// selected channels by kind; export, import { readField } from "./limits.js";
+import and delete of decoders.
 
 import { api, del, followJob, post } from "./api.js";
 import { sessionLabel } from "./sessions.js";
@@ -76,11 +77,11 @@ function setupTrainForm() {
   $("#train-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
     const session = $("#train-session").value;
-    const channels = Number($("#train-channels").value);
-    const seed = Number($("#train-seed").value);
     if (!session) return showError("train-error", new Error("Pick a training session first (Sessions view)."));
-    if (!Number.isInteger(channels) || channels < 1) return showError("train-error", new Error("Channels to keep: a whole number ≥ 1."));
-    if (!Number.isInteger(seed) || seed < 0) return showError("train-error", new Error("Split seed: a whole number ≥ 0."));
+    const fields = ["#train-channels", "#train-seed"].map((id) => readField($(id)));
+    const bad = fields.find((f) => !f.ok);
+    if (bad) return showError("train-error", new Error(bad.message));
+    const [channels, seed] = fields.map((f) => f.value);
     await guarded($("#train-button"), "train-error", async () => {
       bar.show(0, "queued");
       try {

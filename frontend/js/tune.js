@@ -5,6 +5,7 @@
 
 import { get, patch, post } from "./api.js";
 import { BOUNDS, DIRECTIONS, FIELDS, dofLabel } from "./dofs.js";
+import { describeLimit, limits, markField, parseNumber, withinLimit } from "./limits.js";
 import { state, on, decoderPath, setParams, reloadParams } from "./state.js";
 import { $, clearError, confirmAction, guarded, h, showError } from "./ui.js";
 
@@ -32,23 +33,37 @@ function parameterControl(dofName, field, dir) {
     dataset: { dof: dofName, field, dir }, "aria-label": name,
   });
   const number = h("input", {
-    type: "number", id: numberId, min: b.min, max: b.max, step: b.step, inputmode: "decimal",
+    type: "text", id: numberId, inputmode: "decimal",
     dataset: { dof: dofName, field, dir }, "aria-label": `${name} (value)`,
   });
   range.addEventListener("input", () => {
     number.value = Number(range.value).toFixed(b.digits);
     schedule(dofName, { [field]: { [dir]: Number(range.value) } });
   });
+  const errorId = `dof-${dofName}-error`;
+  const limit = () => limits.params[field];
+  number.addEventListener("input", () => {
+    const value = parseNumber(number.value);
+    markField(number, withinLimit(value, limit()) ? "" : `${name}: enter ${describeLimit(limit())}.`);
+  });
   number.addEventListener("change", () => {
-    const value = Number(number.value);
-    const errorId = `dof-${dofName}-error`;
-    if (number.value === "" || !Number.isFinite(value) || value < b.min || value > b.max) {
-      showError(errorId, new Error(`${name}: enter a number from ${b.min} to ${b.max}.`));
+    const value = parseNumber(number.value);
+    if (!withinLimit(value, limit())) {
+      const typed = number.value.trim() ? ` (you typed ${number.value.trim()})` : "";
+      showError(errorId, new Error(`${name}: enter ${describeLimit(limit())}${typed}. The value in use stays ${range.value}.`));
       return;
     }
     clearError(errorId);
+    markField(number, "");
     range.value = String(value);
     schedule(dofName, { [field]: { [dir]: value } });
+  });
+  // An invalid entry never stays in the box: on blur it shows the value in use again.
+  number.addEventListener("blur", () => {
+    if (!withinLimit(parseNumber(number.value), limit())) {
+      number.value = Number(range.value).toFixed(b.digits);
+      markField(number, "");
+    }
   });
   return h(
     "span",

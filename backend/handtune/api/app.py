@@ -6,24 +6,37 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import gc
-import importlib
-import inspect
 import logging
 from collections.abc import AsyncIterator
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 from fastapi import Depends, FastAPI
 from pydantic import BaseModel
 
-from .. import __version__
-from ..store import Store, params_from_dicts
+from .. import __version__, services
+from ..live import LiveBridge, LiveService
+from ..store import Store
 from . import vendor, work
 from .auth import TokenMiddleware, load_or_create_token
 from .deps import bearer
 from .errors import install_handlers
 from .jobs import JobRunner
-from .routes import audit, decoders, evaluation, health, jobs, params, sessions
+from .routes import (
+    audit,
+    decoders,
+    evaluation,
+    health,
+    jobs,
+    limits,
+    live,
+    params,
+    sessions,
+    viewer,
+)
 from .settings import Settings
+
+if TYPE_CHECKING:
+    from ..viewer import Viewer
 
 log = logging.getLogger(__name__)
 
@@ -46,45 +59,6 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-class Service(Protocol):
-    """A long-running part of the server (the viser viewer, the live loop): started after
-    the store and the job pool, stopped before them. ``start``/``stop`` may be coroutines."""
-
-    def start(self) -> Any: ...
-
-    def stop(self) -> Any: ...
-
-
-def _optional_router(name: str) -> Any:
-    """``handtune.api.routes.<name>`` if that module exists (the live helper's)."""
-    try:
-        return importlib.import_module(f"{__package__}.routes.{name}")
-    except ModuleNotFoundError as exc:
-        if exc.name == f"{__package__}.routes.{name}":
-            return None
-        raise
-
-
-def _services(app: FastAPI, settings: Settings) -> list[Service]:
-    """The live services. Hook for the live helper: a module ``api/routes/live.py`` (or
-    ``viewer.py``) that defines ``services(app, settings) -> list[Service]`` has them started
-    here when ``settings.live``; they find the store as ``app.state.store`` and subscribe
-    to parameter changes with ``app.state.param_listeners.append(fn)``."""
-    if not settings.live:
-        return []
-    out: list[Service] = []
-    for name in ("viewer", "live"):
-        module = _optional_router(name)
-        if module is not None and hasattr(module, "services"):
-            out.extend(module.services(app, settings))
-    return out
-
-
-async def _call(result: Any) -> None:
-    if inspect.isawaitable(result):
-        await result
-
-
 def _start_demo(store: Store, runner: JobRunner) -> None:
     """First start with ``demo``: simulate a participant and train a decoder (one job)."""
     if store.counts()["sessions"] or store.list_jobs(kind="demo", state="running", limit=1):
@@ -97,9 +71,7 @@ def _start_demo(store: Store, runner: JobRunner) -> None:
             session = store.add_session(out, value["summary"], original_name=None, source="demo")
         finally:
             out.unlink(missing_ok=True)
-        params = params_from_dicts(1, value["params"], value["info"]["dof_names"])
-        row = store.add_decoder(None, value["info"], session_id=session["id"], params=params,
-                                actor="demo", document=value["document"])
+        row = services.store_trained(store, value, session_id=session["id"], actor="demo")
         store.finish_job(job["id"], {"session": session["id"], "decoder": row["id"]})
 
     runner.submit(job["id"], work.demo, str(out), on_done=on_done)
@@ -115,19 +87,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Wired here, explicitly: the store, the job pool, then (with ``live``) the viser hand
+        # and the live loop's bridge to the store; stopped in reverse (the hand rests first).
         store = Store(settings.data_dir)
         runner = JobRunner(store, workers=settings.job_workers, executor=settings.job_executor,
                            quick_workers=settings.quick_workers)
-        app.state.store = store
-        app.state.jobs = runner
-        app.state.param_listeners = store.param_listeners
-        started: list[Service] = []
+        viewer: Viewer | None = None
+        bridge: LiveBridge | None = None
+        app.state.store, app.state.jobs = store, runner
+        app.state.viewer, app.state.live = None, None
         try:
             runner.start()
-            app.state.services = _services(app, settings)
-            for service in app.state.services:
-                await _call(service.start())
-                started.append(service)
+            if settings.live:
+                if settings.viser_port is not None:
+                    from ..viewer import Viewer  # viser is loaded only when it is shown
+
+                    viewer = Viewer.start(settings.host, settings.viser_port)
+                    log.info("viser hand at %s", viewer.url)
+                bridge = LiveBridge(LiveService(viewer), store)
+                bridge.start()
+            app.state.viewer, app.state.live = viewer, bridge
             if settings.demo:
                 _start_demo(store, runner)
             # Everything imported and built so far lives as long as the server: keep it out of
@@ -135,11 +114,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             gc.freeze()
             yield
         finally:
-            for service in reversed(started):
-                try:
-                    await _call(service.stop())
-                except Exception:
-                    log.exception("service %r did not stop cleanly", service)
+            app.state.viewer, app.state.live = None, None
+            for part in (bridge, viewer):
+                if part is not None:
+                    try:
+                        part.stop()
+                    except Exception:
+                        log.exception("%r did not stop cleanly", part)
             runner.stop()
             store.close()
 
@@ -150,12 +131,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     secured = [Depends(bearer)]
     # params first: the router is scanned in order, and a slider's PATCH is the hot path.
-    for module in (params, jobs, sessions, decoders, evaluation, audit):
+    for module in (params, jobs, sessions, decoders, evaluation, audit, limits, live, viewer):
         app.include_router(module.router, dependencies=secured)
-    for name in ("live", "viewer"):
-        module = _optional_router(name)
-        if module is not None and hasattr(module, "router"):
-            app.include_router(module.router, dependencies=secured)
     frontend = settings.frontend_dir
     if frontend is not None and (frontend / "index.html").is_file():
         vendor.mount_dashboard(app, frontend)  # last: the static mount matches every path

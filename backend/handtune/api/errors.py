@@ -12,8 +12,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from ..errors import Refused
+from ..params import ParamsError
 from ..session import SessionError
-from ..store import Busy, NotFound, ParamsError, StaleVersion
+from ..store import Busy, NotFound, StaleVersion
 from .text import is_json
 
 log = logging.getLogger(__name__)
@@ -148,6 +150,10 @@ def install_handlers(app: FastAPI) -> None:
             return error_response(415, f"content-type: expected application/json, got "
                                        f"{content_type}")
         return error_response(422, _validation_detail(exc))
+
+    @app.exception_handler(Refused)
+    async def _refused(request: Request, exc: Refused) -> JSONResponse:
+        return error_response(exc.status, str(exc))
 
     @app.exception_handler(NotFound)
     async def _not_found(request: Request, exc: NotFound) -> JSONResponse:

@@ -1,5 +1,5 @@
 """Request and response bodies (pydantic, at the edge only; the store works on plain values
-and :class:`~handtune.store.ParamSet`)."""
+and :class:`~handtune.params.ParamSet`, whose bounds these models derive from)."""
 
 from __future__ import annotations
 
@@ -7,12 +7,13 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from ..store import GAIN_MAX, THRESHOLD_MAX
+from ..params import GAIN_MAX, MODES, THRESHOLD_MAX
 
 Threshold = Annotated[float, Field(ge=0.0, lt=THRESHOLD_MAX, allow_inf_nan=False,
                                    description=f"in [0, {THRESHOLD_MAX})")]
 Gain = Annotated[float, Field(ge=0.0, le=GAIN_MAX, allow_inf_nan=False,
                               description=f"in [0, {GAIN_MAX}]")]
+Mode = Literal[MODES]  # type: ignore[valid-type]
 Reason = Annotated[str | None, Field(max_length=500, description="why, for the audit log")]
 
 
@@ -38,7 +39,7 @@ class DofParams(Strict):
     name: str = Field(max_length=64)
     threshold: ThresholdPair
     gain: GainPair
-    mode: Literal["position", "velocity"] = "position"
+    mode: Mode = "position"
     enabled: bool = True
 
 
@@ -67,7 +68,7 @@ class DofPatch(Strict):
 
     threshold: ThresholdPatch | None = None
     gain: GainPatch | None = None
-    mode: Literal["position", "velocity"] | None = None
+    mode: Mode | None = None
     enabled: bool | None = None
     reason: Reason = None
 

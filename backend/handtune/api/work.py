@@ -98,50 +98,16 @@ def cached_decoder(path: str | Path) -> Decoder:
 
 
 # -- jobs -----------------------------------------------------------------------------------
-def decoder_info(decoder: Decoder, *, seed: int | None, protocol: str,
-                 test: np.ndarray | None, origin: str = "trained") -> dict[str, Any]:
-    """The decoder row: lag, selected channels by kind, split, timings."""
-    kinds = [decoder.channel_kinds_[c] for c in decoder.channels_]
-    timings = {k: round(float(v), 4) for k, v in decoder.timings_.items()}
-    timings["total"] = round(sum(decoder.timings_.values()), 4)
-    return {
-        "channels": int(decoder.channels),
-        "lag_samples": int(decoder.lag_),
-        "lag_ms": round(1000.0 * decoder.lag_ / decoder.rate_hz_, 1),
-        "rate_hz": float(decoder.rate_hz_),
-        "dof_names": list(decoder.dof_names_),
-        "n_inputs": len(decoder.baseline_),
-        "selected": {kind: kinds.count(kind) for kind in ("neural", "emg")},
-        "selected_channels": [int(c) for c in decoder.channels_],
-        "split": {
-            "train": [int(t) for t in decoder.train_trials_],
-            "test": None if test is None else [int(t) for t in test],
-        },
-        "seed": seed,
-        "protocol": protocol,
-        "timings_s": timings,
-        "origin": origin,
-    }
-
-
 def train(progress: Progress, session_path: str, channels: int, seed: int,
           protocol: str) -> dict[str, Any]:
-    """Split the session's trials (seeded, per movement) and fit a decoder on the training
-    half. Returns ``{"document": decoder JSON, "info": decoder row, "params": version 1}``."""
-    from ..evaluate import split_trials
+    """:func:`handtune.services.train` on a stored session file."""
+    from .. import services
 
     session = cached_session(session_path)
     progress(0.2, "session loaded")
-    train_trials, test_trials = split_trials(session, seed)
-    if len(train_trials) == 0:
-        raise ValueError("split: no movement has 2 or more trials, so nothing to train on")
-    decoder = Decoder(channels=channels).fit(session, train_trials)
+    trained = services.train(session, channels=channels, seed=seed, protocol=protocol)
     progress(0.9, "decoder fitted")
-    from ..store import defaults_for
-
-    info = decoder_info(decoder, seed=seed, protocol=protocol, test=test_trials)
-    params = [d.to_dict() for d in defaults_for(decoder).dofs]
-    return {"document": decoder.to_json(), "info": info, "params": params}
+    return trained
 
 
 def simulate(progress: Progress, out_path: str, preset: str, seed: int, trials: int,

@@ -141,6 +141,15 @@ class KalmanFilter:
         if not hasattr(self, "gains_"):
             raise RuntimeError("KalmanFilter is not fitted: call fit() first")
 
+    def drive(self, z: np.ndarray) -> np.ndarray:
+        """(T, D) Kalman drive K_t z_t of (T, k) observations: the data's part of each update,
+        x_t = (I - K_t H) A x_{t-1} + K_t z_t. The gain sequence K_t is data-independent and
+        constant once converged, so the drive is computed once, outside any recursion."""
+        head = min(len(self.gains_), len(z))
+        drive = z @ self.gains_[-1].T  # the converged gain
+        drive[:head] = np.einsum("tdk,tk->td", self.gains_[:head], z[:head])
+        return drive
+
     def decode(
         self, features: np.ndarray, lower: ArrayLike = -1.0, upper: ArrayLike = 1.0
     ) -> np.ndarray:
@@ -152,10 +161,8 @@ class KalmanFilter:
             raise ValueError(f"features: expected shape (T, {self.n_features}), got {z.shape}")
         d = self.n_dofs
         lo, hi = _bounds(lower, upper, d)
-        n_steps = len(self.gains_)
-        drive = z @ self.gains_[-1].T  # K z for the converged part
-        head = min(n_steps, len(z))
-        drive[:head] = np.einsum("tdk,tk->td", self.gains_[:head], z[:head])
+        drive = self.drive(z)
+        head = min(len(self.gains_), len(z))
         out = np.empty_like(drive)
         x = np.zeros(d)
         transitions = self.transitions_

@@ -1,5 +1,5 @@
 """The trained decoder: lag, baseline, channel selection and Kalman filter in one object,
-with the per-DOF thresholds and gains that modify its output (DESIGN.md, "Algorithms")."""
+with the per-DOF thresholds and gains that modify its output (docs/design.md, "Algorithms")."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from .kalman import KalmanFilter, KalmanStepper
 from .lag import estimate_lag
 from .modify import default_parameters, modify, state_bounds
 from .selection import select_channels
+from .threads import blas_threads, one_blas_thread
 
 DECODER_FORMAT = "handtune-decoder"
 DECODER_VERSION = 1
@@ -30,7 +31,7 @@ def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, 
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
     index = np.concatenate([np.arange(a, b) for a, b in segments]).astype(np.int64)
     # A pair is valid unless its second sample starts a segment: adjacent training trials'
-    # segments touch, but DESIGN.md keeps transitions inside one trial segment.
+    # segments touch; a transition stays in one segment (docs/design.md, "Trial segments").
     starts_segment = np.zeros(len(index), dtype=bool)
     starts_segment[np.cumsum([b - a for a, b in segments])[:-1]] = True
     return index, ~starts_segment[1:]
@@ -67,7 +68,12 @@ class Decoder:
 
     # -- training ---------------------------------------------------------------------------
     def fit(self, session: Session, train_trials: np.ndarray | None = None) -> Decoder:
-        """Train on the segments of ``train_trials`` (all trials when None)."""
+        """Train on the segments of ``train_trials`` (all trials when None); one BLAS thread
+        unless the session's features are large (:mod:`.threads`)."""
+        with blas_threads(session.features.size):
+            return self._fit(session, train_trials)
+
+    def _fit(self, session: Session, train_trials: np.ndarray | None) -> Decoder:
         if int(self.channels) < 1:
             raise ValueError(f"channels: expected >= 1, got {self.channels}")
         trials = np.arange(session.n_trials) if train_trials is None else np.asarray(train_trials)
@@ -127,6 +133,7 @@ class Decoder:
             )
         return features[:, self.channels_] - self.baseline_[self.channels_]
 
+    @one_blas_thread
     def decode(self, features: np.ndarray, gains: np.ndarray | None = None) -> np.ndarray:
         """(T, C) features -> (T, D) filter state, bounded by ``gains`` (default ``gains_``)."""
         lower, upper = state_bounds(self.gains_ if gains is None else gains)

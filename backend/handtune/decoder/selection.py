@@ -1,4 +1,4 @@
-"""Stepwise Gram-Schmidt channel selection (DESIGN.md, "Channel selection").
+"""Stepwise Gram-Schmidt channel selection (docs/design.md, "Channel selection").
 
 Each step picks the feature column that best explains any DOF's residual, then removes that
 column's direction from every other column and from the residual. The arithmetic runs on the

@@ -1,5 +1,5 @@
 """Offline evaluation: trial split, metrics, fast per-DOF optimisation of thresholds and gains,
-the evaluation protocols and the intended / unintended frontier (DESIGN.md, "Split",
+the evaluation protocols and the intended / unintended frontier (docs/design.md, "Split",
 "Metrics", "Optimisation"). The multi-session study lives in :mod:`.study`."""
 
 from .frontier import DEFAULT_WEIGHTS, FrontierPoint, frontier, frontier_points
@@ -28,7 +28,7 @@ from .protocol import (
     tune_parameters,
 )
 from .scoring import TrialScorer, default_test_trials
-from .split import split_trials
+from .split import fit_on_split, split_trials
 
 __all__ = [
     "DEFAULT_WEIGHTS",
@@ -45,6 +45,7 @@ __all__ = [
     "default_test_trials",
     "evaluate_decoder",
     "evaluate_session",
+    "fit_on_split",
     "frontier",
     "frontier_points",
     "hold_duration",

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder, default_parameters
+from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW
 from .optimize import GAIN_BOUNDS, THRESHOLD_BOUNDS, XATOL, Progress, optimize_parameters
@@ -74,6 +75,7 @@ def _kf_bracket(results: list, kf: tuple[float, float]) -> tuple[float, float] |
     return None
 
 
+@one_blas_thread
 def frontier_points(
     scorer: TrialScorer,
     *,
@@ -153,6 +155,7 @@ def frontier_points(
     ]
 
 
+@one_blas_thread
 def frontier(
     decoder: Decoder,
     session: Session,

@@ -1,4 +1,4 @@
-"""Offline metrics (DESIGN.md, "Metrics"; George et al., secs. 2.7 and 2.10).
+"""Offline metrics (docs/design.md, "Metrics"; George et al., secs. 2.7 and 2.10).
 
 Per (trial, DOF): RMSE over the trial's cue window between output and the lag-aligned cue.
 Intended RMSE is the mean over the (trial, DOF) pairs where the cue moves the DOF in the
@@ -30,11 +30,21 @@ def trial_rmse(output: np.ndarray, kinematics: np.ndarray, trial_bounds: np.ndar
     bounds = np.asarray(trial_bounds, dtype=np.int64).reshape(-1, 2)
     if np.any(bounds[:, 1] <= bounds[:, 0]) or np.any(bounds < 0) or np.any(bounds > len(output)):
         raise ValueError(f"trial_bounds: windows must be non-empty and inside [0, {len(output)}]")
-    rmse = np.empty((len(bounds), output.shape[1]))
-    for i, (start, stop) in enumerate(bounds):
-        err = output[start:stop] - kinematics[start:stop]
-        rmse[i] = np.sqrt(np.mean(err * err, axis=0))
-    return rmse
+    if len(bounds) == 0:
+        return np.empty((0, output.shape[1]))
+    index = np.concatenate([np.arange(a, b) for a, b in bounds])
+    starts = np.concatenate([[0], np.cumsum(bounds[:, 1] - bounds[:, 0])[:-1]])
+    return window_rmse(output[index] - kinematics[index], starts)
+
+
+def window_rmse(errors: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per-window RMSE of errors laid out window after window: ``errors`` (L, ...) holds the
+    windows' samples in order, window i starting at row ``starts[i]`` (the next one's start,
+    or L, ends it). Returns (N, ...): sqrt(mean of squared errors) per window."""
+    starts = np.asarray(starts, dtype=np.int64)
+    lengths = np.diff(np.append(starts, len(errors))).astype(np.float64)
+    sums = np.add.reduceat(errors * errors, starts, axis=0)
+    return np.sqrt(sums / lengths.reshape((-1,) + (1,) * (errors.ndim - 1)))
 
 
 def _mean_or_none(values: np.ndarray) -> float | None:

@@ -1,10 +1,10 @@
-"""Offline optimisation of per-DOF thresholds and gains (DESIGN.md, "Optimisation";
+"""Offline optimisation of per-DOF thresholds and gains (docs/design.md, "Optimisation";
 George et al., sec. 2.9) without retraining.
 
 Objective: w_i · intended RMSE + w_u · unintended RMSE on the scored trials, the pooled means
 that evaluation reports. With :meth:`TrialScorer.coefficients` it is exactly a sum over DOFs
 of each DOF's column term, w_i · (sum of d's intended RMSEs) / (all intended pairs) + w_u ·
-(sum of d's unintended RMSEs) / (all unintended pairs): DESIGN's per-DOF term (w_i · mean
+(sum of d's unintended RMSEs) / (all unintended pairs): the source design's per-DOF term (w_i · mean
 over d's intended trials + w_u · mean over its unintended ones) with each mean weighted by
 its share of the pooled mean, so that minimising every DOF's term minimises the total. (In a
 balanced session, every DOF intended equally often, the two differ only by a constant factor.)
@@ -49,6 +49,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..decoder import Decoder, default_parameters, modify, state_bounds
+from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW
 from .scoring import ColumnRecursion, TrialScorer
@@ -215,6 +216,7 @@ class _GainTerm:
         return term(self._best[g])
 
 
+@one_blas_thread
 def optimize_parameters(
     scorer: TrialScorer,
     *,
@@ -328,6 +330,7 @@ def optimize_parameters(
     )
 
 
+@one_blas_thread
 def optimize_decoder(
     decoder: Decoder,
     session: Session,

@@ -1,4 +1,4 @@
-"""Evaluation protocols (DESIGN.md, "Split" and "Optimisation"; George et al., sec. 2.9).
+"""Evaluation protocols (docs/design.md, "Evaluation protocols"; George et al., sec. 2.9).
 
 ``paper``: train on the training half, optimise and score on the test half — the paper's
 protocol; optimising on the scored trials makes its OKF figure optimistic.
@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder, default_parameters
+from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, trial_rmse
 from .optimize import (
@@ -30,7 +31,7 @@ from .optimize import (
     optimize_decoder,
 )
 from .scoring import TrialScorer
-from .split import split_trials
+from .split import fit_on_split, split_trials
 
 PROTOCOLS = ("paper", "nested")
 
@@ -48,6 +49,7 @@ def _downsample(values: np.ndarray, step: int) -> list[list[float]]:
     return np.round(values[::step].T, 4).tolist()
 
 
+@one_blas_thread
 def evaluate_decoder(
     decoder: Decoder,
     session: Session,
@@ -122,6 +124,7 @@ class TunedParameters:
     inner_split: dict[str, list[int]] | None = None
 
 
+@one_blas_thread
 def tune_parameters(
     decoder: Decoder,
     session: Session,
@@ -174,6 +177,7 @@ def _transfer(
     return thresholds, gains
 
 
+@one_blas_thread
 def evaluate_session(
     session: Session,
     *,
@@ -200,9 +204,6 @@ def evaluate_session(
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
-    train, test = split_trials(session, seed)
-    if len(train) == 0:
-        raise ValueError("split: no movement has 2 or more trials, so nothing to train on")
     options: dict[str, Any] = {
         "mode": "uniform" if uniform else "per_dof",
         "intended_weight": intended_weight,
@@ -213,7 +214,7 @@ def evaluate_session(
         "progress": progress,
     }
     started = time.perf_counter()
-    decoder = Decoder(channels=channels).fit(session, train)
+    decoder, train, test = fit_on_split(session, channels=channels, seed=seed)
     train_s = time.perf_counter() - started
     started = time.perf_counter()
     tuned = tune_parameters(decoder, session, protocol, seed=seed, window=window, **options)

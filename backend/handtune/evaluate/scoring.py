@@ -3,7 +3,7 @@
 Everything the optimiser evaluates many times is prepared once here: the lag-aligned cue, the
 scored trial windows, the selected baseline-subtracted observations and their Kalman drive
 ``K_t z_t``, and the filter state for a given set of gains. Thresholds act on a cached state
-only; a gain moves a state bound (DESIGN.md, "Output modification"), which
+only; a gain moves a state bound (docs/design.md, "Output modification"), which
 :class:`ColumnRecursion` re-runs for one DOF as a scalar clipped recursion.
 """
 
@@ -14,7 +14,7 @@ from scipy.signal import lfilter
 
 from ..decoder import Decoder, modify, state_bounds
 from ..session import Session
-from .metrics import HOLD_WINDOW, Scores, score_output
+from .metrics import HOLD_WINDOW, Scores, score_output, window_rmse
 
 _STATE_CACHE_SIZE = 8
 
@@ -94,13 +94,8 @@ class TrialScorer:
         self.window_trial = np.repeat(np.arange(len(self.trials)), lengths)
         self.cue_windows = self.aligned.kinematics[self.window_index]
         self.observations = decoder.observations(session.features)
-        kf = decoder.kf_
-        z = self.observations
-        head = min(len(kf.gains_), len(z))
-        drive = z @ kf.gains_[-1].T
-        drive[:head] = np.einsum("tdk,tk->td", kf.gains_[:head], z[:head])
-        self._drive = drive
-        self._head = head
+        self._drive = decoder.kf_.drive(self.observations)
+        self._head = min(len(decoder.kf_.gains_), len(self.observations))
         self._states: dict[bytes, np.ndarray] = {}
 
     @property
@@ -152,14 +147,11 @@ class TrialScorer:
     # -- scoring ----------------------------------------------------------------------------
     def rmse(self, windows: np.ndarray) -> np.ndarray:
         """(N, D) per-trial RMSE of outputs given at the window samples, ``windows`` (L, D)."""
-        err = windows - self.cue_windows
-        sums = np.add.reduceat(err * err, self._starts, axis=0)
-        return np.sqrt(sums / self._lengths[:, None])
+        return window_rmse(windows - self.cue_windows, self._starts)
 
     def column_rmse(self, windows: np.ndarray, dof: int) -> np.ndarray:
         """(N,) per-trial RMSE of one DOF's output given at the window samples (L,)."""
-        err = windows - self.cue_windows[:, dof]
-        return np.sqrt(np.add.reduceat(err * err, self._starts) / self._lengths)
+        return window_rmse(windows - self.cue_windows[:, dof], self._starts)
 
     def column_rmse_from_sums(self, squared_sums: np.ndarray) -> np.ndarray:
         """(N,) per-trial RMSE from per-trial sums of squared errors (N,)."""

@@ -1,9 +1,10 @@
-"""The seeded per-movement half split of a session's trials (DESIGN.md, "Split")."""
+"""The seeded per-movement half split of a session's trials (docs/design.md, "Split")."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..decoder import Decoder
 from ..session import Session
 
 
@@ -35,3 +36,19 @@ def split_trials(
     train_array = np.array(sorted(train), dtype=np.int64)
     test_array = np.setdiff1d(pool, train_array).astype(np.int64)
     return train_array, test_array
+
+
+def fit_on_split(session: Session, *, channels: int = 48, seed: int = 0) -> tuple[
+        Decoder, np.ndarray, np.ndarray]:
+    """Split the trials (:func:`split_trials`) and fit a decoder on the training half.
+
+    Returns:
+        (the fitted decoder, train trials, test trials).
+
+    Raises:
+        ValueError: no movement has two trials, so the training half is empty.
+    """
+    train, test = split_trials(session, seed)
+    if len(train) == 0:
+        raise ValueError("split: no movement has 2 or more trials, so nothing to train on")
+    return Decoder(channels=channels).fit(session, train), train, test

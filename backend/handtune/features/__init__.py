@@ -1,6 +1,6 @@
 """Raw EMG and neural signals -> 30 Hz features, causal and streaming.
 
-George et al. (paper.md, section 2.4); DESIGN.md, "Raw signals -> features".
+George et al. (sec. 2.4); docs/design.md, "Raw signals".
 
 - :class:`EmgFeatures` / :func:`emg_features`: 1 kHz EMG, 32 channels -> 528 MAV features
   (32 single-ended + 496 differential pairs), 300 ms windows every 1/30 s.

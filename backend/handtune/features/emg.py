@@ -1,6 +1,6 @@
 """Raw EMG -> 30 Hz MAV features (single-ended channels and all differential pairs).
 
-George et al. (paper.md, section 2.4); DESIGN.md, "Raw signals". Per raw sample:
+George et al. (sec. 2.4); docs/design.md, "Raw signals". Per raw sample:
 
 1. non-finite samples are replaced by the channel's last finite value (counted, see below);
 2. the :func:`~handtune.features.filters.emg_sos` cascade (15 Hz high-pass, 375 Hz low-pass,

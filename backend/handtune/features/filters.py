@@ -1,6 +1,6 @@
 """Filter designs for raw EMG and neural signals, as second-order sections.
 
-DESIGN.md, "Raw signals", and George et al. (paper.md, section 2.4): EMG is band-passed by a
+docs/design.md, "Raw signals", and George et al. (sec. 2.4): EMG is band-passed by a
 6th-order Butterworth high-pass at 15 Hz and a 2nd-order Butterworth low-pass at 375 Hz, with
 notches at 60, 120 and 180 Hz; neural voltage is high-passed at 250 Hz (4th-order Butterworth).
 Every design is a plain ``(n_sections, 6)`` SOS array for :func:`scipy.signal.sosfilt`, so the

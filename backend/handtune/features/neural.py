@@ -1,6 +1,6 @@
 """Raw neural voltage (or spike times) -> 30 Hz smoothed firing rates, one per electrode.
 
-George et al. (paper.md, section 2.4); DESIGN.md, "Raw signals". Per electrode:
+George et al. (sec. 2.4); docs/design.md, "Raw signals". Per electrode:
 
 1. non-finite samples are replaced by the electrode's last finite value (counted);
 2. 250 Hz high-pass (4th-order Butterworth, :func:`~handtune.features.filters.neural_sos`),

@@ -1,5 +1,5 @@
 """Live decoding: one real-time loop, source -> decoder -> modify -> control -> sinks
-(DESIGN.md, "Live"), and the hand-matching task.
+(docs/design.md, "Live"), and the hand-matching task.
 
 The loop (:class:`LiveLoop`) ticks at the decoder's rate on a drift-free deadline schedule in
 its own thread; parameters change by swapping an immutable :class:`LiveParams` snapshot, so a
@@ -9,6 +9,7 @@ threshold or gain change shows on the next tick without retraining. Sources
 viser are imported only by the API and the viewer sink's caller.
 """
 
+from .bridge import LiveBridge
 from .clock import RealClock, VirtualClock
 from .control import MODES, POSITION, VELOCITY, LiveParams, control_step
 from .loop import LiveLoop, LoopStats, LoopStatus, Plan
@@ -26,6 +27,7 @@ __all__ = [
     "Broadcaster",
     "FaultCounts",
     "Feedback",
+    "LiveBridge",
     "LiveError",
     "LiveLoop",
     "LiveParams",

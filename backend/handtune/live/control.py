@@ -1,4 +1,4 @@
-"""Position / velocity control of each DOF (DESIGN.md, "Control"; paper sec. 2.12).
+"""Position / velocity control of each DOF (docs/design.md, "Control"; George et al., sec. 2.11).
 
 The command is the hand's position in [-1, 1]. A position DOF takes the modified output as its
 command; a velocity DOF integrates it, ``command += output * top_speed * dt``, so an output of 1
@@ -12,10 +12,10 @@ import dataclasses
 import numpy as np
 
 from ..decoder import effective_gains, state_bounds
+from ..params import MODES, POSITION, VELOCITY, ParamSet
 
-POSITION = "position"
-VELOCITY = "velocity"
-MODES = (POSITION, VELOCITY)
+__all__ = ["MODES", "POSITION", "VELOCITY", "LiveParams", "control_step"]
+
 DEFAULT_TOP_SPEED = 1.0  # full ranges per second at output 1
 
 
@@ -114,6 +114,13 @@ class LiveParams:
                 raise ValueError(f"modes: expected {' or '.join(MODES)} per DOF, got {bad}")
             velocity = np.array([m == VELOCITY for m in modes], dtype=bool)
         return cls(thresholds, gains, velocity, top_speed=top_speed, version=version)
+
+    @classmethod
+    def from_params(cls, params: ParamSet, *, top_speed: float = DEFAULT_TOP_SPEED) -> LiveParams:
+        """A stored parameter version as the loop's snapshot (labelled with its version)."""
+        thresholds, gains, _, modes = params.arrays()
+        return cls.build(thresholds, gains, modes=modes, top_speed=top_speed,
+                         version=params.version)
 
     @classmethod
     def kalman(cls, n_dofs: int, version: str | int | None = "kf") -> LiveParams:

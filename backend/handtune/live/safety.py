@@ -1,4 +1,4 @@
-"""Safety rules of the live loop (DESIGN.md, "Live"; issue 6, "Safety").
+"""Safety rules of the live loop (docs/design.md, "Safety rules"; issue 6, "Safety").
 
 - A non-finite or wrong-length frame yields rest for that tick (output 0: position DOFs at rest,
   velocity DOFs still) and is counted; the filter does not see it.

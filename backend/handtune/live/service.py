@@ -13,6 +13,8 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from ..decoder import Decoder
+from ..errors import Refused
+from ..evaluate.metrics import HOLD_WINDOW
 from .clock import VirtualClock
 from .control import LiveParams
 from .loop import LiveLoop
@@ -24,12 +26,8 @@ from .tick import Source
 log = logging.getLogger(__name__)
 
 
-class LiveError(RuntimeError):
+class LiveError(Refused):
     """A live request that cannot be served now (``status`` is the HTTP status to answer)."""
-
-    def __init__(self, status: int, message: str):
-        super().__init__(message)
-        self.status = status
 
 
 def _now() -> str:
@@ -88,7 +86,7 @@ class LiveService:
     """
 
     def __init__(self, viewer: Any = None, *, safety: SafetyConfig | None = None,
-                 window: float = 0.05):
+                 window: float = HOLD_WINDOW):
         self.safety = safety or SafetyConfig()
         self.window = window
         self.broadcaster = Broadcaster()

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..evaluate.metrics import HOLD_WINDOW
 from .tick import Tick
 
 
@@ -143,7 +144,7 @@ class ViewerSink:
         window: half-width of the feedback window (green inside).
     """
 
-    def __init__(self, viewer: Any, dof_names: Sequence[str], window: float = 0.05):
+    def __init__(self, viewer: Any, dof_names: Sequence[str], window: float = HOLD_WINDOW):
         self.viewer = viewer
         self.dof_names = tuple(dof_names)
         self.window = float(window)

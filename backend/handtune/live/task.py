@@ -21,13 +21,18 @@ from typing import Any
 
 import numpy as np
 
-from ..evaluate.metrics import hold_duration, intended_rmse, trial_rmse, unintended_rmse
+from ..decoder.lag import MAX_LAG_S, best_lag, max_lag_samples
+from ..evaluate.metrics import (
+    HOLD_WINDOW,
+    hold_duration,
+    intended_rmse,
+    trial_rmse,
+    unintended_rmse,
+)
 from ..session import DOF_NAMES
 from .control import LiveParams
 from .loop import Plan
 from .tick import Tick
-
-MAX_LAG_S = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +44,7 @@ class TaskConfig:
     duration_s: float = 7.0
     rest_s: float = 1.0
     target: float = 0.5
-    window: float = 0.05
+    window: float = HOLD_WINDOW
     conditions: tuple[str, ...] = ("kf", "current")
     seed: int = 0
 
@@ -120,7 +125,7 @@ def make_plan(config: TaskConfig, dof_names: Sequence[str], rate_hz: float) -> T
     mapping = rng.permutation(n_cond)  # which condition is "A", "B", ...
     square = latin_square(n_cond)
     rest, hold = round(config.rest_s * rate_hz), round(config.duration_s * rate_hz)
-    tail = max(rest, round(MAX_LAG_S * rate_hz))
+    tail = max(rest, max_lag_samples(rate_hz))
     targets, conditions, trials, blocks = [], [], [], []
     slot = 0
     for repetition in range(config.trials):
@@ -157,19 +162,13 @@ def make_plan(config: TaskConfig, dof_names: Sequence[str], rate_hz: float) -> T
 def cross_lag(command: np.ndarray, target: np.ndarray, rate_hz: float,
               max_lag_s: float = MAX_LAG_S) -> int:
     """Lag L (0..max_lag_s, samples) maximising the correlation of ``target`` at t with
-    ``command`` at t + L, summed over DOFs (both (T, D); NaN samples count as the mean)."""
+    ``command`` at t + L, summed over DOFs (both (T, D); NaN samples count as the mean): the
+    decoder's one cross-correlation, :func:`handtune.decoder.lag.best_lag`."""
     command = np.asarray(command, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     c = np.nan_to_num(command - np.nanmean(command, axis=0))
     g = np.nan_to_num(target - np.nanmean(target, axis=0))
-    n = len(c)
-    best, best_score = 0, -np.inf
-    for lag in range(int(min(round(max_lag_s * rate_hz), n - 2)) + 1):
-        a, b = g[: n - lag], c[lag:]
-        score = np.sum(a * b) / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300)
-        if score > best_score:
-            best, best_score = lag, score
-    return best
+    return best_lag(g, c, max_lag_samples(rate_hz, max_lag_s))
 
 
 def score_task(plan: TaskPlan, command: np.ndarray) -> dict[str, Any]:

@@ -1,40 +1,33 @@
 """The store: SQLite metadata, parameter versions, jobs and the audit log, with session and
-decoder files beside the database (DESIGN.md, "Store")."""
+decoder files beside the database (docs/design.md, "Store").
 
-from .audit import SOURCES, verify_chain
-from .params import (
-    GAIN_MAX,
-    THRESHOLD_MAX,
-    DofParams,
-    Pair,
-    ParamsError,
-    ParamSet,
-    defaults_for,
-    from_arrays,
-    params_from_dicts,
-    patched,
-    with_arrays,
-)
-from .store import Busy, NotFound, StaleVersion, Store, StoreError, session_summary
+:class:`Store` is the one object callers make; it composes a :class:`Database` and the
+repositories of :mod:`.sessions`, :mod:`.decoders`, :mod:`.parameters`, :mod:`.audit` and
+:mod:`.jobs`.
+"""
+
+from .audit import SOURCES, AuditLog, verify_chain
+from .db import Database
+from .decoders import DecoderRepository
+from .errors import Busy, NotFound, StaleVersion, StoreError
+from .jobs import JobRepository
+from .parameters import ParameterRepository
+from .sessions import SessionRepository, session_summary
+from .store import Store
 
 __all__ = [
-    "GAIN_MAX",
     "SOURCES",
-    "THRESHOLD_MAX",
+    "AuditLog",
     "Busy",
-    "DofParams",
+    "Database",
+    "DecoderRepository",
+    "JobRepository",
     "NotFound",
-    "Pair",
-    "ParamSet",
-    "ParamsError",
+    "ParameterRepository",
+    "SessionRepository",
     "StaleVersion",
     "Store",
     "StoreError",
-    "defaults_for",
-    "from_arrays",
-    "params_from_dicts",
-    "patched",
     "session_summary",
     "verify_chain",
-    "with_arrays",
 ]

@@ -1,24 +1,43 @@
-"""One SQLite connection shared by the server's threads behind a lock.
+"""The data directory and its one SQLite connection, shared by the repositories
+(docs/design.md, "Store").
 
-WAL mode lets other processes (a second server, a CLI) read while one writes; every write is
-one ``BEGIN IMMEDIATE`` transaction, so a read-modify-write (a parameter PATCH) is atomic
-across threads and processes.
+Layout of ``data_dir``::
+
+    handtune.db          SQLite (WAL): metadata, parameter versions, jobs, audit
+    session_files/       <session id>.npz, uncompressed format 1
+    decoder_files/       <decoder id>.json, the portable decoder as trained
+    tmp/                 uploads and job outputs before they are renamed into place
+
+One connection is shared by the server's threads behind a lock. WAL mode lets other processes
+(a second server, a CLI) read while one writes; every write is one ``BEGIN IMMEDIATE``
+transaction, so a read-modify-write (a parameter PATCH) is atomic across threads and
+processes. A repository method that must join a caller's transaction takes its connection
+``c`` as the first argument instead of opening its own.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
+import os
+import secrets
+import shutil
 import sqlite3
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Iterator, Mapping
+from collections.abc import Set as AbstractSet
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from .schema import SCHEMA, SCHEMA_VERSION
 
+log = logging.getLogger(__name__)
+
 BUSY_TIMEOUT_MS = 10_000
+ORPHAN_AGE_S = 60.0  # files younger than this may belong to another live writer
 
 
 def utc_now() -> str:
@@ -38,21 +57,34 @@ def dumps(value: Any) -> str:
     return json.dumps(value, separators=(",", ":"), allow_nan=False)
 
 
-class Database:
-    """The store's connection: ``read()`` and ``write()`` context managers under one lock."""
+def new_id(prefix: str) -> str:
+    """A fresh row id such as ``ses-0123456789ab``."""
+    return f"{prefix}-{secrets.token_hex(6)}"
 
-    def __init__(self, path: Path):
-        self.path = path
+
+class Database:
+    """``data_dir`` (created when missing) and its connection: ``read()`` and ``write()``
+    context managers under one lock."""
+
+    def __init__(self, data_dir: str | os.PathLike[str]):
+        self.data_dir = Path(data_dir)
+        self.session_dir = self.data_dir / "session_files"
+        self.decoder_dir = self.data_dir / "decoder_files"
+        self.tmp_dir = self.data_dir / "tmp"
+        for d in (self.data_dir, self.session_dir, self.decoder_dir, self.tmp_dir):
+            d.mkdir(parents=True, exist_ok=True)
+        self.path = self.data_dir / "handtune.db"
         self._lock = threading.RLock()
         self._conn = sqlite3.connect(
-            path, isolation_level=None, check_same_thread=False, timeout=BUSY_TIMEOUT_MS / 1000
+            self.path, isolation_level=None, check_same_thread=False,
+            timeout=BUSY_TIMEOUT_MS / 1000,
         )
         self._conn.row_factory = sqlite3.Row
         conn = self._conn
         conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
         mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
         if str(mode).lower() != "wal":
-            raise RuntimeError(f"{path}: SQLite refused WAL mode (got {mode})")
+            raise RuntimeError(f"{self.path}: SQLite refused WAL mode (got {mode})")
         # NORMAL in WAL mode: a commit survives a crash of the server; only a power cut can lose
         # the last transactions, never corrupt the database.
         conn.execute("PRAGMA synchronous = NORMAL")
@@ -68,7 +100,8 @@ class Database:
                 )
             elif int(row[0]) != SCHEMA_VERSION:
                 raise RuntimeError(
-                    f"{path}: store schema {row[0]} is not {SCHEMA_VERSION} (a newer handtune?)"
+                    f"{self.path}: store schema {row[0]} is not {SCHEMA_VERSION} "
+                    "(a newer handtune?)"
                 )
 
     def close(self) -> None:
@@ -92,3 +125,32 @@ class Database:
                 conn.execute("ROLLBACK")
                 raise
             conn.execute("COMMIT")
+
+    def tmp_path(self, suffix: str) -> Path:
+        """A fresh name in ``tmp/`` for an upload or a job's output."""
+        return self.tmp_dir / f"{secrets.token_hex(8)}{suffix}"
+
+    def sweep_orphans(self, known: Mapping[Path, AbstractSet[str]]) -> list[Path]:
+        """Remove what a crash left: every entry of ``tmp/`` and of each folder of ``known``
+        whose name is not in that folder's set, unless younger than :data:`ORPHAN_AGE_S`.
+
+        A file is always written to a temporary name and renamed, then its row is inserted;
+        a crash between the two leaves a file without a row. Returns the removed paths.
+        """
+        removed = []
+        now = time.time()
+        for folder, names in {self.tmp_dir: frozenset(), **known}.items():
+            for path in folder.iterdir():
+                if path.name in names:
+                    continue
+                try:
+                    if now - path.stat().st_mtime > ORPHAN_AGE_S:
+                        if path.is_dir():
+                            shutil.rmtree(path)
+                        else:
+                            path.unlink()
+                        log.warning("removed orphan file %s", path)
+                        removed.append(path)
+                except FileNotFoundError:
+                    pass
+        return removed

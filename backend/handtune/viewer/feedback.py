@@ -8,6 +8,7 @@ from typing import Any
 
 import viser
 
+from handtune.evaluate.metrics import HOLD_WINDOW
 from handtune.session import DOF_NAMES
 from handtune.viewer.hand import HandView
 from handtune.viewer.skeleton import FEEDBACK_ANCHORS
@@ -111,7 +112,7 @@ class FeedbackSpheres:
         return {d: STATES[s] for d, s in zip(self.dof_names, self._state)}
 
     def pending(self, command: Any, target: Any = None,
-                window: float = 0.05) -> list[tuple[int, int]]:
+                window: float = HOLD_WINDOW) -> list[tuple[int, int]]:
         """(sphere index, new state) for each sphere whose colour would change; see
         :meth:`update`. Pass it to :meth:`apply`."""
         if target is None:
@@ -130,7 +131,7 @@ class FeedbackSpheres:
             self._handles[i].color = _COLORS[state]
             self._state[i] = state
 
-    def update(self, command: Any, target: Any = None, window: float = 0.05) -> None:
+    def update(self, command: Any, target: Any = None, window: float = HOLD_WINDOW) -> None:
         """Colour the spheres for ``command`` against ``target`` (each (D,) in
         :attr:`dof_names` order or name -> value; ``target`` None: all grey). Only changed
         colours are sent."""

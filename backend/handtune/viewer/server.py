@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from handtune.evaluate.metrics import HOLD_WINDOW
 from handtune.session import DOF_NAMES
 from handtune.viewer.feedback import FeedbackSpheres, aligned
 from handtune.viewer.hand import TARGET_BLUE, HandView
@@ -103,7 +104,7 @@ class Viewer:
             host = f"[{host}]"
         return f"http://{host}:{self.port}/"
 
-    def show(self, values: Any, target: Any = None, window: float = 0.05) -> None:
+    def show(self, values: Any, target: Any = None, window: float = HOLD_WINDOW) -> None:
         """Show one frame: the hand at ``values`` (a decoder output or command), the target
         hand at ``target`` (hidden when None), and the feedback spheres for the two.
 

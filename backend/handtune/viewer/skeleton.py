@@ -93,7 +93,7 @@ PALM_SIZE: Vec3 = (0.090, 0.026, 0.076)  # length (x), thickness (y), width (z)
 PALM_CENTER: Vec3 = (0.046, 0.0, 0.0)
 
 # Finger name -> (DOF, MCP position in the wrist_flex frame, phalanx lengths, radius).
-# Ring and little follow middle_flex (DESIGN.md, "The six DOFs").
+# Ring and little follow middle_flex (docs/design.md, "The six DOFs and their signs").
 FINGERS: dict[str, tuple[str, Vec3, Vec3, float]] = {
     "index": ("index_flex", (0.088, 0.0, 0.0285), (0.040, 0.024, 0.020), 0.0085),
     "middle": ("middle_flex", (0.092, 0.0, 0.0095), (0.045, 0.028, 0.021), 0.0090),

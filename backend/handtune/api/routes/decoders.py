@@ -5,12 +5,10 @@ from __future__ import annotations
 import json
 from typing import Annotated, Any
 
-import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 
-from ...decoder import Decoder
-from ...store import ParamsError, from_arrays, params_from_dicts
+from ... import services
 from .. import work
 from ..deps import ActorDep, JobsDep, StoreDep
 from ..errors import ApiError
@@ -31,10 +29,8 @@ def train_decoder(session_id: str, body: TrainRequest, store: StoreDep, jobs: Jo
     job = store.create_job("train", session_id, body.model_dump())
 
     def on_done(value: dict[str, Any]) -> None:
-        params = params_from_dicts(1, value["params"], value["info"]["dof_names"])
-        store.add_decoder(None, value["info"], session_id=session_id, params=params,
-                          actor=actor.name, source=actor.source, job_id=job["id"],
-                          document=value["document"])
+        services.store_trained(store, value, session_id=session_id, actor=actor.name,
+                               source=actor.source, job_id=job["id"])
 
     jobs.submit(job["id"], work.train, path, body.channels, body.seed, body.protocol,
                 on_done=on_done)
@@ -79,33 +75,13 @@ def export_decoder(decoder_id: str, store: StoreDep) -> JSONResponse:
         "Content-Disposition": f'attachment; filename="{decoder_id}.json"'})
 
 
-def _parse_import(body: bytes) -> tuple[Any, Decoder, Any]:
-    """Parse (up to :data:`IMPORT_MAX_BYTES` of JSON: in a thread, not on the event loop)
-    and validate an imported decoder document."""
+def _parse_json(body: bytes) -> Any:
     try:
-        data = json.loads(body)
+        return json.loads(body)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ApiError(422, f"body: not valid JSON ({exc})") from None
     except RecursionError:
         raise ApiError(422, "body: JSON nested too deeply") from None
-    return (data, *_validate_import(data))
-
-
-def _validate_import(data: Any) -> tuple[Decoder, Any]:
-    try:
-        decoder = Decoder.from_dict(data)  # checks every field, naming it
-    except ValueError as exc:
-        raise ApiError(422, str(exc)) from None
-    names = tuple(decoder.dof_names_)
-    try:
-        given = data.get("params")
-        if isinstance(given, dict) and "dofs" in given:
-            params = params_from_dicts(1, given["dofs"], names)
-        else:
-            params = from_arrays(1, names, decoder.thresholds_, decoder.gains_)
-    except ParamsError as exc:
-        raise ApiError(422, f"decoder: params: {exc}") from None
-    return decoder, params
 
 
 @router.post("/api/decoders/import", status_code=201, response_model=DecoderOut,
@@ -130,25 +106,7 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
             raise ApiError(413, f"body: more than {IMPORT_MAX_BYTES} bytes")
         chunks.append(chunk)
     def add() -> dict:  # parse, validate, link and store: all off the event loop
-        data, decoder, params = _parse_import(b"".join(chunks))
-        session_id = data.get("session") if isinstance(data.get("session"), str) else None
-        test = None
-        if session_id is not None:
-            try:
-                session = store.get_session(session_id)
-                own = decoder.session_fingerprint_
-                if (session["n_channels"] != len(decoder.baseline_)
-                        or tuple(session["dof_names"]) != tuple(decoder.dof_names_)
-                        or decoder.train_trials_.max() >= session["n_trials"]
-                        or (own is not None and session.get("fingerprint") not in (None, own))):
-                    session_id = None
-                else:
-                    test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)
-            except LookupError:
-                session_id = None
-        info = work.decoder_info(decoder, seed=None, protocol="paper", test=test,
-                                 origin="imported")
-        return store.add_decoder(decoder, info, session_id=session_id, params=params,
-                                 actor=actor.name, source=actor.source)
+        return services.import_decoder(store, _parse_json(b"".join(chunks)), actor=actor.name,
+                                       source=actor.source)
 
     return await anyio.to_thread.run_sync(add)

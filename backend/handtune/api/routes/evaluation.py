@@ -11,8 +11,10 @@ import numpy as np
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse
 
+from ... import services
 from ...decoder import default_parameters
-from ...store import Store, with_arrays
+from ...params import with_arrays
+from ...store import Store
 from .. import work
 from ..deps import ActorDep, JobsDep, StoreDep
 from ..errors import ApiError
@@ -51,12 +53,10 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
         value["dofs"] = [d.to_dict() for d in proposed.dofs]
         value["applied_version"] = None
         if body.apply:
-            new, _ = store.update_params(
-                decoder_id, lambda cur: with_arrays(cur, value["thresholds"], value["gains"]),
-                actor=actor.name, source="optimiser",
+            value["applied_version"] = services.apply_parameters(
+                store, decoder_id, value["thresholds"], value["gains"], actor=actor.name,
                 reason=body.reason or f"apply optimize job {job['id']} ({body.mode}, {protocol})",
-            )
-            value["applied_version"] = new.version
+            ).version
         store.finish_job(job["id"], value)
 
     jobs.submit(job["id"], work.optimize, session_path, decoder_path, body.mode, protocol,

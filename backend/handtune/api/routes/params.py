@@ -10,7 +10,8 @@ import anyio
 from fastapi import APIRouter, Header
 from fastapi.responses import JSONResponse
 
-from ...store import ParamSet, params_from_dicts, patched, with_arrays
+from ... import services
+from ...params import ParamSet, params_from_dicts, patched
 from ..deps import ActorDep, StoreDep
 from ..errors import ApiError
 from ..schemas import ApplyResult, DofPatch, HistoryEntry, Params, ParamsPut, Revert
@@ -112,29 +113,7 @@ def apply_result(decoder_id: str, body: ApplyResult, store: StoreDep,
                  actor: ActorDep) -> JSONResponse:
     """Apply a finished optimisation job's thresholds and gains, or frontier point ``point``
     of a frontier job, as a new version (audit source ``optimiser``)."""
-    job = store.get_job(body.job)
-    if job["subject"] != decoder_id or job["kind"] not in ("optimize", "frontier"):
-        raise ApiError(409, f"job {body.job!r} is not an optimisation or frontier job of "
-                            f"decoder {decoder_id!r}")
-    if job["state"] != "done":
-        raise ApiError(409, f"job {body.job!r} is {job['state']}, not done")
-    result = job["result"]
-    if job["kind"] == "frontier":
-        points = result["points"]
-        if body.point is None or body.point >= len(points):
-            raise ApiError(422, f"point: expected an index in [0, {len(points)}) of job "
-                                f"{body.job!r}'s frontier")
-        chosen = points[body.point]
-        label = f"frontier job {body.job} point {body.point} (intended weight " \
-                f"{chosen['intended_weight']})"
-    else:
-        if body.point is not None:
-            raise ApiError(422, f"point: job {body.job!r} is an optimisation, not a frontier; "
-                                "leave point out")
-        chosen = result
-        label = f"optimize job {body.job} ({result['mode']}, {result['protocol']})"
-    new, _ = store.update_params(
-        decoder_id, lambda current: with_arrays(current, chosen["thresholds"], chosen["gains"]),
-        actor=actor.name, source="optimiser", reason=body.reason or f"apply {label}",
-    )
-    return _answer(new)
+    thresholds, gains, label = services.job_parameters(store, decoder_id, body.job, body.point)
+    return _answer(services.apply_parameters(store, decoder_id, thresholds, gains,
+                                             actor=actor.name, reason=body.reason or
+                                             f"apply {label}"))

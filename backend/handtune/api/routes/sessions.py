@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import os
 import zipfile
 from pathlib import Path
 from typing import Annotated, Literal
 
 import anyio
-import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 
+from ... import services
 from ...session import load_session
 from ...store import session_summary
 from .. import work
@@ -186,34 +185,5 @@ def session_traces(
     ``channels`` (keyed by channel name, else ``"channel <i>"``). Read from the file's memory
     map: only the shown rows are touched."""
     arrays = store.session_arrays(session_id)
-    features, kinematics = arrays["features"], arrays["kinematics"]
-    n = features.shape[0]
-    stop = n if stop is None else min(stop, n)
-    if start >= stop:
-        raise ApiError(422, f"query start: {start} must be below stop {stop} (the session has "
-                            f"{n} samples)")
-    chosen = _channel_list(channels, features.shape[1])
-    step = max(1, math.ceil((stop - start) / max_points))
-    index = np.arange(start, stop, step)
-    rows = np.asarray(features[index], dtype=np.float64)  # (P, C), only these rows are read
-    cue = np.asarray(kinematics[index], dtype=np.float64)
-    kinds = np.asarray(arrays["channel_kinds"])
-    out_features: dict[str, list[float]] = {}
-    for kind in ("neural", "emg"):
-        mask = kinds == kind
-        if mask.any():
-            out_features[f"{kind} (mean)"] = np.round(rows[:, mask].mean(axis=1), 4).tolist()
-    names = arrays["channel_names"]
-    for c in chosen:
-        label = names[c] if names is not None else f"channel {c}"
-        out_features[label] = np.round(rows[:, c], 4).tolist()
-    bounds = arrays["trial_bounds"]
-    inside = bounds[(bounds[:, 1] > start) & (bounds[:, 0] < stop)]
-    rate = float(arrays["rate_hz"])
-    return {
-        "start": start, "stop": stop, "step": step, "rate_hz": rate,
-        "t_s": np.round(index / rate, 4).tolist(),
-        "cue": {name: np.round(cue[:, d], 4).tolist() for d, name in enumerate(arrays["dof_names"])},
-        "features": out_features,
-        "trials": inside.tolist(),
-    }
+    return services.session_traces(arrays, start=start, stop=stop, max_points=max_points,
+                                   channels=_channel_list(channels, arrays["features"].shape[1]))

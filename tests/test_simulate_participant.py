@@ -1,29 +1,17 @@
-"""Synthetic participants: paradigm, determinism, signal properties, stream == batch, raw mode."""
+"""Synthetic participants: identity, channel layout, signal properties, stream == batch."""
 
 from __future__ import annotations
-
-import dataclasses
-import json
 
 import numpy as np
 import pytest
 
-from handtune.session import DOF_NAMES, load_session
 from handtune.simulate import (
-    MOVEMENTS_13,
-    MOVEMENTS_16,
     PRESETS,
     Participant,
     cue_trajectory,
     movement_target,
-    parse_cohort,
-    save_raw,
-    simulate_cohort,
-    simulate_raw,
     simulate_session,
 )
-
-SHORT = {"trials": 2, "hold_s": 2.0}  # 26 trials, ~5 k samples
 
 
 @pytest.fixture(scope="module")
@@ -42,53 +30,6 @@ def corr(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
-# -- the paradigm ---------------------------------------------------------------------------
-def test_movement_lists_follow_the_paper():
-    labels = [label for label, _ in MOVEMENTS_13]
-    assert len(labels) == 13 and len(set(labels)) == 13
-    for name in DOF_NAMES:
-        assert f"{name}+" in labels and f"{name}-" in labels
-    assert labels[-1] == "thumb_flex- index_flex-"
-    np.testing.assert_array_equal(MOVEMENTS_13[-1][1], [-1, 0, -1, 0, 0, 0])
-    extra = [label for label, _ in MOVEMENTS_16[13:]]
-    assert extra == [
-        "thumb_flex+ index_flex+ middle_flex+",
-        "thumb_flex- index_flex- middle_flex-",
-        "thumb_flex+ index_flex+",
-    ]
-    for label, target in MOVEMENTS_16:
-        np.testing.assert_array_equal(movement_target(label), target)
-
-
-@pytest.mark.parametrize("hold_s", [5.0, 2.0, 0.1])
-def test_cue_windows_have_the_paper_timing(hold_s):
-    kinematics, bounds, labels = cue_trajectory(trials=4, hold_s=hold_s, rest_s=2.0)
-    assert bounds.shape == (52, 2) and len(labels) == 52
-    window = (0.7 + hold_s + 0.7) * 30
-    assert np.all(np.abs(np.diff(bounds, axis=1)[:, 0] - window) <= 1)
-    # Blocked: all trials of movement 1, then movement 2, ...
-    assert labels == tuple(label for label, _ in MOVEMENTS_13 for _ in range(4))
-    # The cue is away from rest exactly inside the windows, and reaches each target.
-    inside = np.zeros(len(kinematics), dtype=bool)
-    for (start, stop), label in zip(bounds, labels):
-        inside[start:stop] = True
-        window = kinematics[start:stop]
-        assert np.all(np.any(window != 0, axis=1))
-        peak = window[np.argmax(np.abs(window).sum(axis=1))]
-        np.testing.assert_allclose(peak, movement_target(label), atol=0.02)
-    assert not np.any(kinematics[~inside])
-    assert np.all(np.abs(kinematics) <= 1)
-
-
-def test_standard_session_size_and_labels(standard):
-    session = standard["amputee-emg"]
-    assert 12_500 <= session.n_samples <= 13_500
-    assert session.n_trials == 52
-    derived = dataclasses.replace(session, trial_movements=None).movements()
-    assert derived == session.trial_movements  # labels match the derived format
-    assert session.trial_movements[-1] == "thumb_flex- index_flex-"
-
-
 # -- shapes, validation, determinism --------------------------------------------------------
 def test_channel_layout(standard):
     for name in ("amputee-emg", "amputee-neural"):
@@ -105,30 +46,6 @@ def test_channel_layout(standard):
     assert semg.channel_counts() == {"neural": 0, "emg": 528}
     p = Participant.from_preset("intact-semg", 0)
     assert p.channel_names == semg.channel_names and p.n_channels == 528
-
-
-def test_sessions_validate_and_round_trip(tmp_path, standard):
-    for name, session in standard.items():
-        session.save(tmp_path / f"{name}.npz")
-        loaded = load_session(tmp_path / f"{name}.npz")
-        np.testing.assert_array_equal(loaded.features, session.features)
-        assert np.all(session.features >= 0)
-        assert loaded.meta["participant"] == f"sim-{name}-0"
-        assert loaded.meta["date"] == "2026-01-01"
-        assert loaded.meta["generator"]["preset"] == name
-
-
-def test_deterministic_for_a_seed():
-    a = simulate_session("amputee-neural", seed=3, **SHORT)
-    b = simulate_session("amputee-neural", seed=3, **SHORT)
-    assert np.array_equal(a.features, b.features)
-    assert a.meta == b.meta
-    other = simulate_session("amputee-neural", seed=4, **SHORT)
-    assert not np.allclose(a.features, other.features)
-    again = simulate_session("amputee-neural", seed=3, session=1, **SHORT)
-    assert not np.allclose(a.features, again.features)  # a new session of the same person
-    assert again.meta["generator"]["true_lag_samples"] == a.meta["generator"]["true_lag_samples"]
-    assert simulate_session("amputee-neural", seed=4, **SHORT).meta["date"] == "2026-01-05"
 
 
 def test_identity_depends_on_seed_and_preset():
@@ -195,7 +112,9 @@ def test_informative_channels_correlate_with_their_dof(standard):
         else:  # weak residual EMG: where it is weakest the neural channels see more
             assert np.median(emg_best) > 0.5 and np.all(r.max(axis=0) > 0.3)
             weakest = np.argmin(emg_best)
-            assert emg_best[weakest] < 0.4 and r[kinds == "neural", weakest].max() > emg_best[weakest]
+            assert (
+                emg_best[weakest] < 0.4 and r[kinds == "neural", weakest].max() > emg_best[weakest]
+            )
             tuned = np.flatnonzero(p.neural_tuning.any(axis=0))
             assert 20 <= len(tuned) <= 35  # 0.2 of the 70 % that fire, of 192
             assert np.median(r[tuned].max(axis=1)) > 0.35
@@ -283,7 +202,7 @@ def test_session_features_are_the_participants_response():
     assert 0.4 <= efforts.min() and efforts.max() <= 1.8
 
 
-def test_rejects_bad_input():
+def test_participant_rejects_bad_input():
     p = Participant.from_preset("amputee-emg", 0)
     with pytest.raises(ValueError, match="intent"):
         p.features(np.zeros((10, 5)))
@@ -291,85 +210,3 @@ def test_rejects_bad_input():
         p.stream().step(np.full(6, np.nan))
     with pytest.raises(ValueError, match="preset"):
         Participant.from_preset("amputee-xyz")
-    with pytest.raises(ValueError, match="movement"):
-        cue_trajectory(["thumb_twist+"])
-    with pytest.raises(ValueError, match="trials"):
-        cue_trajectory(trials=0)
-    with pytest.raises(ValueError, match="hold_s"):
-        cue_trajectory(hold_s=-1.0)
-
-
-# -- cohorts and raw mode -------------------------------------------------------------------
-def test_cohort_writes_one_session_per_participant(tmp_path):
-    assert parse_cohort("amputee-emg:66, amputee-neural:22") == {
-        "amputee-emg": 66,
-        "amputee-neural": 22,
-    }
-    with pytest.raises(ValueError, match="cohort"):
-        parse_cohort("amputee-emg")
-    with pytest.raises(ValueError, match="preset"):
-        parse_cohort({"nobody": 2})
-    paths = simulate_cohort("amputee-emg:2,intact-semg:1", tmp_path, seed=10, trials=1, hold_s=0.1)
-    assert [p.name for p in paths] == [
-        "amputee-emg-000.npz",
-        "amputee-emg-001.npz",
-        "intact-semg-000.npz",
-    ]
-    sessions = [load_session(p) for p in paths]
-    assert [s.meta["participant"] for s in sessions] == [
-        "sim-amputee-emg-10",
-        "sim-amputee-emg-11",
-        "sim-intact-semg-10",
-    ]
-    assert not np.allclose(sessions[0].features, sessions[1].features)
-
-
-def test_raw_mode_shapes_and_rates(tmp_path):
-    movements = ["index_flex+", "wrist_flex-"]
-    raw = simulate_raw("amputee-emg", seed=1, trials=1, hold_s=2.0, movements=movements)
-    session = simulate_session("amputee-emg", seed=1, trials=1, hold_s=2.0, movements=movements)
-    duration = session.duration_s
-    assert float(raw["emg_rate_hz"]) == 1000.0 and float(raw["kinematics_rate_hz"]) == 30.0
-    assert raw["emg"].shape == (round(duration * 1000), 32)
-    np.testing.assert_array_equal(raw["kinematics"], session.kinematics)
-    np.testing.assert_allclose(raw["trial_bounds_s"], session.trial_bounds / 30.0)
-    assert tuple(raw["dof_names"]) == DOF_NAMES
-    assert tuple(raw["trial_movements"]) == session.trial_movements
-    assert int(raw["neural_electrodes"]) == 192 and float(raw["duration_s"]) == duration
-    times, electrodes = raw["spike_times"], raw["spike_electrodes"]
-    assert len(times) == len(electrodes) > 100
-    assert np.all(np.diff(times) >= 0) and times[0] >= 0 and times[-1] < duration
-    assert electrodes.min() >= 0 and electrodes.max() < 192
-    # Spike counts per electrode follow the 30 Hz model's mean rates.
-    counts = np.bincount(electrodes, minlength=192) / duration
-    model = session.features[:, :192].mean(axis=0)
-    assert corr(counts, model) > 0.95
-    # EMG: MAV rises with the movement; a little 60 Hz hum.
-    emg = raw["emg"].astype(np.float64)
-    (a, b), rest = session.trial_bounds[0] * 1000 // 30, slice(0, 1500)
-    rise = np.abs(emg[a + 600 : b - 300]).mean(axis=0) / np.abs(emg[rest]).mean(axis=0)
-    assert rise.max() > 3 and np.median(rise) > 1
-    spectrum = np.abs(np.fft.rfft(emg[rest, 0]))
-    freqs = np.fft.rfftfreq(1500, 1e-3)
-    assert spectrum[np.argmin(np.abs(freqs - 60))] > 3 * np.median(
-        spectrum[(freqs > 40) & (freqs < 80)]
-    )
-    json.loads(str(raw["meta"]))
-    save_raw(tmp_path / "raw.npz", raw)
-    with np.load(tmp_path / "raw.npz", allow_pickle=False) as f:
-        assert set(f.files) == set(raw)
-        np.testing.assert_array_equal(f["emg"], raw["emg"])
-
-
-def test_raw_mode_without_neural_and_end_to_end():
-    from handtune.features import raw_to_session
-
-    raw = simulate_raw("intact-semg", seed=0, trials=1, hold_s=2.0)
-    assert "spike_times" not in raw and raw["emg"].shape[1] == 32
-    features = raw_to_session(raw).features
-    model = simulate_session("intact-semg", seed=0, trials=1, hold_s=2.0).features
-    n = min(len(features), len(model))
-    r = [corr(features[:n, k], model[:n, k]) for k in range(528)]
-    assert np.median(r) > 0.7  # the raw signals carry the same information as the model
-    ratio = features[:n].mean(axis=0) / model[:n].mean(axis=0)
-    assert 0.8 < np.median(ratio) < 1.1  # and the same MAV scale

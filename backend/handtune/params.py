@@ -1,9 +1,13 @@
-"""Per-DOF decoder parameters as the clinician sees them: one frozen value per version.
+"""The clinician's parameter model: per DOF, a [positive, negative] threshold and gain, a
+control mode and an enable switch, one frozen :class:`ParamSet` per version
+(docs/design.md, "Output modification" and "Control").
 
-A parameter set is, per DOF, a [positive, negative] threshold and gain, a control mode and an
-enable switch (DESIGN.md, "Output modification" and "Control"). The filter and ``modify`` see
-it as two (D, 2) arrays; a disabled DOF has gains 0 there (:func:`handtune.decoder.effective_gains`).
-Every leaf has a dotted path, e.g. ``"thumb_flex.threshold.pos"``, used in the audit log.
+This module is the one place for the parameters' defaults, modes and bounds: the store persists
+a :class:`ParamSet`, the API's schemas and ``GET /api/limits`` derive from :func:`limits`, the
+live loop's snapshots and the decoder file are built from it. The filter and ``modify`` see a
+set as two (D, 2) arrays; a disabled DOF has gains 0 there
+(:func:`handtune.decoder.effective_gains`). Every leaf has a dotted path, e.g.
+``"thumb_flex.threshold.pos"``, used in the audit log.
 """
 
 from __future__ import annotations
@@ -15,12 +19,35 @@ from typing import Any
 
 import numpy as np
 
-from ..decoder import Decoder, default_parameters, effective_gains
+from .decoder import (
+    DEFAULT_GAIN,
+    DEFAULT_THRESHOLD,
+    Decoder,
+    default_parameters,
+    effective_gains,
+)
 
 THRESHOLD_MAX = 0.95  # exclusive: (x - t)/(1 - t) needs t < 1; beyond 0.95 nothing ever moves
 GAIN_MAX = 10.0
-MODES = ("position", "velocity")
+POSITION = "position"
+VELOCITY = "velocity"
+MODES = (POSITION, VELOCITY)
+DEFAULT_MODE = POSITION
 DIRECTIONS = ("pos", "neg")
+FIELDS = ("threshold", "gain")
+
+
+def limits() -> dict[str, Any]:
+    """The bounds every parameter value must keep, as the API reports them to the page
+    (``GET /api/limits``): thresholds in [0, 0.95), gains in [0, 10], the modes."""
+    return {
+        "threshold": {"min": 0.0, "max": THRESHOLD_MAX, "max_exclusive": True,
+                      "default": DEFAULT_THRESHOLD},
+        "gain": {"min": 0.0, "max": GAIN_MAX, "max_exclusive": False, "default": DEFAULT_GAIN},
+        "modes": list(MODES),
+        "default_mode": DEFAULT_MODE,
+        "directions": list(DIRECTIONS),
+    }
 
 
 class ParamsError(ValueError):
@@ -47,7 +74,7 @@ class DofParams:
     name: str
     threshold: Pair
     gain: Pair
-    mode: str = "position"
+    mode: str = DEFAULT_MODE
     enabled: bool = True
 
     def to_dict(self) -> dict[str, Any]:
@@ -149,9 +176,9 @@ def dof_from_dict(path: str, value: Any) -> DofParams:
     for key in ("name", "threshold", "gain"):
         if key not in value:
             raise ParamsError(f"{path}.{key}", "missing")
-    mode = value.get("mode", "position")
+    mode = value.get("mode", DEFAULT_MODE)
     if mode not in MODES:
-        raise ParamsError(f"{path}.mode", f"expected 'position' or 'velocity', got {mode!r}")
+        raise ParamsError(f"{path}.mode", f"expected one of {list(MODES)}, got {mode!r}")
     enabled = value.get("enabled", True)
     if not isinstance(enabled, bool):
         raise ParamsError(f"{path}.enabled", f"expected true or false, got {enabled!r}")
@@ -194,11 +221,11 @@ def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int)
         raise ParamsError("dof", f"unknown DOF {dof!r} (this decoder has {list(names)})")
     index = names.index(dof)
     merged = current.dofs[index].to_dict()
-    extra = sorted(set(patch) - {"threshold", "gain", "mode", "enabled"})
+    extra = sorted(set(patch) - {*FIELDS, "mode", "enabled"})
     if extra:
         raise ParamsError(extra[0], "unknown field")
     for key, value in patch.items():
-        if key in ("threshold", "gain"):
+        if key in FIELDS:
             if not isinstance(value, Mapping):
                 raise ParamsError(key, "expected an object {pos?, neg?}")
             unknown = sorted(set(value) - set(DIRECTIONS))
@@ -236,7 +263,7 @@ def from_arrays(
             "name": name,
             "threshold": {"pos": float(thresholds[i, 0]), "neg": float(thresholds[i, 1])},
             "gain": {"pos": float(gains[i, 0]), "neg": float(gains[i, 1])},
-            "mode": "position" if modes is None else modes[i],
+            "mode": DEFAULT_MODE if modes is None else modes[i],
             "enabled": True if enabled is None else bool(enabled[i]),
         }
         for i, name in enumerate(dof_names)

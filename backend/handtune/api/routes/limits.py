@@ -1,0 +1,68 @@
+"""``GET /api/limits``: every bound the server enforces on what the page offers, so the page
+never allows what the server refuses (parameter bounds, trials per movement, channels to keep,
+task fields). Read from the parameter model and the request models themselves."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import annotated_types
+from fastapi import APIRouter
+from pydantic import BaseModel
+
+from ... import params
+from ..schemas import FrontierRequest, OptimizeRequest, SimulateRequest, TrainRequest
+from .live import StartRequest, TaskRequest
+
+router = APIRouter(tags=["limits"])
+
+_BOUNDS = {annotated_types.Ge: ("min", False), annotated_types.Gt: ("min", True),
+           annotated_types.Le: ("max", False), annotated_types.Lt: ("max", True)}
+_ATTR = {annotated_types.Ge: "ge", annotated_types.Gt: "gt",
+         annotated_types.Le: "le", annotated_types.Lt: "lt"}
+
+
+def field_limits(model: type[BaseModel]) -> dict[str, dict[str, Any]]:
+    """The numeric fields of a request model: ``{name: {"type", "min", "max",
+    "min_exclusive", "max_exclusive", "default"}}`` (a bound absent when there is none)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, field in model.model_fields.items():
+        kind = field.annotation
+        if kind not in (int, float):
+            continue
+        entry: dict[str, Any] = {"type": "integer" if kind is int else "number"}
+        for constraint in field.metadata:
+            bound = _BOUNDS.get(type(constraint))
+            if bound is not None:
+                key, exclusive = bound
+                entry[key] = getattr(constraint, _ATTR[type(constraint)])
+                entry[f"{key}_exclusive"] = exclusive
+        if not field.is_required() and field.default is not None:
+            entry["default"] = field.default
+        out[name] = entry
+    return out
+
+
+class LimitsOut(BaseModel):
+    params: dict[str, Any]
+    simulate: dict[str, Any]
+    train: dict[str, Any]
+    optimize: dict[str, Any]
+    frontier: dict[str, Any]
+    live: dict[str, Any]
+    task: dict[str, Any]
+
+
+@router.get("/api/limits", response_model=LimitsOut)
+def get_limits() -> dict[str, Any]:
+    """Per form, its numeric fields' bounds (``min``/``max``, each maybe exclusive) and
+    defaults; ``params`` has the threshold and gain bounds and the control modes."""
+    return {
+        "params": params.limits(),
+        "simulate": field_limits(SimulateRequest),
+        "train": field_limits(TrainRequest),
+        "optimize": field_limits(OptimizeRequest),
+        "frontier": field_limits(FrontierRequest),
+        "live": field_limits(StartRequest),
+        "task": field_limits(TaskRequest),
+    }

@@ -1,0 +1,256 @@
+"""The bridge between stored decoders and parameters and the live loop.
+
+It owns everything between "a request names a decoder, a source and a task" and "the loop
+runs": it reads decoders, sessions and parameter versions from the store, turns a parameter
+version into the loop's snapshot (:meth:`LiveParams.from_params`), builds sources from plain
+specs, and subscribes itself to the store's parameter changes so that a committed change of
+the running decoder reaches the loop on its next tick. The API's live routes only translate
+HTTP to these calls (docs/design.md, "Architecture").
+
+The store is duck-typed (:class:`ParamStore`): the live package never imports the store.
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..decoder import Decoder, default_parameters
+from ..evaluate.metrics import HOLD_WINDOW
+from ..movements import MOVEMENTS_16, movement_target
+from ..params import ParamSet
+from ..session import DOF_NAMES, Session
+from .control import DEFAULT_TOP_SPEED, LiveParams
+from .service import LiveError, LiveService
+from .sources import LslSource, ReplaySource, SimulatorSource, movement_programme
+from .task import TaskConfig
+from .tick import Source
+
+ParamListener = Callable[[str, ParamSet], None]
+
+
+class ParamStore(Protocol):
+    """What the bridge needs of the store."""
+
+    param_listeners: list[ParamListener]
+
+    def get_decoder(self, ident: str) -> dict[str, Any]: ...
+
+    def get_session(self, ident: str) -> dict[str, Any]: ...
+
+    def load_session(self, ident: str) -> Session: ...
+
+    def decoder_model(self, ident: str) -> Decoder: ...
+
+    def params(self, decoder_id: str, version: int | None = None) -> ParamSet: ...
+
+
+def movements_for(decoder: Decoder) -> list[tuple[str, np.ndarray]]:
+    """The paper's 16 task movements that this decoder's DOFs can show."""
+    return [(label, d) for label, d in MOVEMENTS_16
+            if all(DOF_NAMES[j] in decoder.dof_names_ for j in d.nonzero()[0])]
+
+
+class LiveBridge:
+    """Stored decoders and parameters -> the :class:`LiveService`'s loop and tasks.
+
+    Args:
+        service: the live service (the loop, its sinks, the tasks).
+        store: where decoders, sessions and parameter versions come from.
+    """
+
+    def __init__(self, service: LiveService, store: ParamStore):
+        self.service = service
+        self.store = store
+        self._subscribed = False
+
+    # -- lifecycle (the app's lifespan) -----------------------------------------------------------
+    def start(self) -> None:
+        """Subscribe to parameter changes."""
+        if not self._subscribed:
+            self.store.param_listeners.append(self._params_changed)
+            self._subscribed = True
+
+    def stop(self) -> None:
+        """Unsubscribe, stop the loop (hand to rest) and every task."""
+        if self._subscribed:
+            self.store.param_listeners.remove(self._params_changed)
+            self._subscribed = False
+        self.service.shutdown()
+
+    def _params_changed(self, decoder_id: str, params: ParamSet) -> None:
+        loop = self.service.running_loop()
+        if loop is not None:
+            self.service.params_changed(
+                decoder_id, LiveParams.from_params(params, top_speed=loop.params.top_speed))
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def start_loop(self, decoder_id: str, source: Mapping[str, Any], *,
+                   top_speed: float = DEFAULT_TOP_SPEED,
+                   lsl_outlet: str | None = None) -> dict[str, Any]:
+        """Run ``decoder_id``'s current parameters on the source a spec describes."""
+        decoder = self.store.decoder_model(decoder_id)
+        params = self.store.params(decoder_id)
+        built, info = self.build_source(source, decoder_id, decoder)
+        status = self.service.start(decoder_id, decoder,
+                                    LiveParams.from_params(params, top_speed=top_speed),
+                                    built, source_info=info, lsl_outlet=lsl_outlet)
+        latest = self.store.params(decoder_id)  # a change that landed while we were starting
+        if latest.version != params.version:
+            self.service.params_changed(
+                decoder_id, LiveParams.from_params(latest, top_speed=top_speed))
+        return status
+
+    def build_source(self, spec: Mapping[str, Any], decoder_id: str, decoder: Decoder, *,
+                     programme: bool | None = None) -> tuple[Source, dict[str, Any]]:
+        """The source a spec asks for (``{"kind": "replay" | "simulator" | "lsl", ...}``),
+        checked against the decoder's channels, and its description for the status."""
+        session_id = self.store.get_decoder(decoder_id).get("session")
+        n = len(decoder.baseline_)
+        kind = spec.get("kind")
+        if kind == "replay":
+            sid = spec.get("session") or session_id
+            if sid is None:
+                raise LiveError(409, f"source.session: decoder {decoder_id} has no stored "
+                                     "session; give the session to replay")
+            session = self.store.load_session(sid)
+            if session.n_channels != n:
+                raise LiveError(422, f"source.session: {sid} has {session.n_channels} "
+                                     f"channels, decoder {decoder_id} expects {n}")
+            loop = bool(spec.get("loop", True))
+            return ReplaySource.from_session(session, loop=loop), {
+                "kind": "replay", "session": sid, "n_samples": session.n_samples, "loop": loop}
+        if kind == "simulator":
+            return self._simulator(spec, decoder_id, decoder, session_id, n, programme)
+        if kind == "lsl":
+            name, stream_type = spec.get("name"), spec.get("type")
+            if (name is None) == (stream_type is None):
+                raise LiveError(422, "source: give exactly one of name or type for an LSL "
+                                     "stream")
+            source = LslSource(n, name=name, stream_type=stream_type,
+                               timeout_s=spec.get("timeout_s", 5.0),
+                               max_backlog=spec.get("max_backlog", 3))
+            return source, {"kind": "lsl", "name": name, "type": stream_type}
+        raise LiveError(422, f"source.kind: unknown {kind!r} (expected replay, simulator or "
+                             "lsl)")
+
+    def _simulator(self, spec: Mapping[str, Any], decoder_id: str, decoder: Decoder,
+                   session_id: str | None, n: int,
+                   programme: bool | None) -> tuple[Source, dict[str, Any]]:
+        from ..simulate import PRESETS, Participant  # the simulator only when asked for
+
+        preset, seed = spec.get("preset"), spec.get("seed")
+        if preset is None or seed is None:
+            meta = self.store.get_session(session_id).get("meta", {}) if session_id else {}
+            generator = meta.get("generator") or {}
+            preset = preset if preset is not None else generator.get("preset")
+            seed = seed if seed is not None else generator.get("seed")
+        if preset is None or seed is None:
+            raise LiveError(422, "source.preset / source.seed: the decoder's session was not "
+                                 "simulated; say which participant to simulate")
+        if preset not in PRESETS:
+            raise LiveError(422, f"source.preset: unknown {preset!r} (one of "
+                                 f"{sorted(PRESETS)})")
+        participant = Participant.from_preset(preset, int(seed))
+        if participant.n_channels != n:
+            raise LiveError(422, f"source: participant {preset}/{seed} gives "
+                                 f"{participant.n_channels} channels, decoder {decoder_id} "
+                                 f"expects {n}")
+        use_programme = spec.get("programme", True) if programme is None else programme
+        shown = movements_for(decoder)
+        correction, integral = spec.get("correction", 0.3), spec.get("integral", 0.0)
+        source = SimulatorSource(
+            participant, decoder.dof_names_, seed=spec.get("stream_seed", 0),
+            reaction=spec.get("reaction_ticks"), correction=correction, integral=integral,
+            programme=(movement_programme(shown, rate_hz=decoder.rate_hz_)
+                       if use_programme and shown else None),
+        )
+        return source, {"kind": "simulator", "preset": preset, "seed": int(seed),
+                        "reaction_ticks": source.reaction, "correction": correction,
+                        "integral": integral, "programme": use_programme}
+
+    # -- hand-matching tasks ----------------------------------------------------------------------
+    def condition_params(self, name: str, decoder_id: str, decoder: Decoder,
+                         current: LiveParams) -> LiveParams:
+        """The parameters of one task condition. ``kf`` and ``mkf`` are reference filters and
+        take nothing from the clinician's settings: ``kf`` is the unmodified filter output
+        with position control; ``mkf`` the paper's defaults (threshold 0.2, gain 1 on the
+        directions the decoder was trained on, 0 elsewhere) with position control.
+        ``current`` and ``v<n>`` are stored versions with their own modes (velocity DOFs
+        integrate at the loop's top speed)."""
+        if name == "current":
+            return current
+        if name == "kf":
+            return LiveParams.kalman(len(decoder.dof_names_), version="kf")
+        if name == "mkf":
+            thresholds, gains = default_parameters(decoder.cued_)
+            return LiveParams.build(thresholds, gains, version="mkf")
+        digits = name[1:]
+        if name.startswith("v") and digits.isascii() and digits.isdigit() and len(digits) < 19:
+            try:
+                stored = self.store.params(decoder_id, int(digits))
+            except LookupError:
+                raise LiveError(422, f"conditions: decoder {decoder_id} has no parameter "
+                                     f"version {int(digits)}") from None
+            return LiveParams.from_params(stored, top_speed=current.top_speed)
+        raise LiveError(422, f"conditions: unknown condition {name!r} (expected 'kf', 'mkf', "
+                             "'current' or 'v<version>')")
+
+    def start_task(self, decoder_id: str | None, *, movements: Sequence[str] | None,
+                   conditions: Sequence[str], clock: str, source: Mapping[str, Any] | None,
+                   seed: int | None, trials: int, duration_s: float, rest_s: float,
+                   target: float, window: float = HOLD_WINDOW) -> dict[str, Any]:
+        """A hand-matching task on the running loop (``clock="real"``; a loop is started on
+        ``source``, default the simulator, when none runs) or on a private loop in simulated
+        time (``"virtual"``)."""
+        service = self.service
+        running = service.running_decoder
+        decoder_id = decoder_id or running
+        if decoder_id is None:
+            raise LiveError(422, "decoder: no live loop is running; say which decoder to use")
+        decoder = self.store.decoder_model(decoder_id)
+        loop = service.running_loop()
+        top_speed = (loop.params.top_speed if loop is not None and running == decoder_id
+                     else DEFAULT_TOP_SPEED)
+        current = LiveParams.from_params(self.store.params(decoder_id), top_speed=top_speed)
+        params = {c: self.condition_params(c, decoder_id, decoder, current) for c in conditions}
+        try:
+            config = TaskConfig(
+                movements=self._task_movements(movements, decoder), trials=trials,
+                duration_s=duration_s, rest_s=rest_s, target=target, window=window,
+                conditions=tuple(conditions),
+                seed=seed if seed is not None else secrets.randbelow(2**31),
+            )
+        except ValueError as exc:
+            raise LiveError(422, str(exc)) from None
+        spec = source or {"kind": "simulator", "programme": False}
+        if clock == "virtual":
+            if spec.get("kind") == "lsl":
+                raise LiveError(422, "source: an LSL stream runs in real time; use clock "
+                                     "'real'")
+            built, _ = self.build_source(spec, decoder_id, decoder, programme=False)
+            return service.start_task(decoder_id, decoder, config, params, clock="virtual",
+                                      source_factory=lambda: built)
+        if running is None:
+            built, info = self.build_source(spec, decoder_id, decoder, programme=False)
+            service.start(decoder_id, decoder, current, built, source_info=info)
+        return service.start_task(decoder_id, decoder, config, params, clock="real")
+
+    @staticmethod
+    def _task_movements(labels: Sequence[str] | None,
+                        decoder: Decoder) -> tuple[tuple[str, tuple[float, ...]], ...]:
+        if labels is None:
+            items = movements_for(decoder)
+        else:
+            items = []
+            for i, label in enumerate(labels):
+                try:
+                    items.append((label, movement_target(label)))
+                except ValueError as exc:
+                    raise LiveError(422, f"movements[{i}]: {exc}") from None
+        if not items:
+            raise LiveError(422, "movements: none that this decoder's DOFs can show")
+        return tuple((label, tuple(float(v) for v in d)) for label, d in items)
