@@ -17,16 +17,20 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from handtune.browser import CHROMIUM, launch_chromium
 from handtune.evaluate.report import FIGURES, ProgressBar, write_report
 from handtune.evaluate.study import run_study, summarize_study
 from handtune.simulate import parse_cohort, simulate_session
+
+# The chromium helper is test-only and lives in tests/chromium.py: put tests/ on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from chromium import CHROMIUM, launch_chromium
 
 STANDARD_COHORT = "amputee-emg:66,amputee-neural:22"
 TARGET_S = 300.0

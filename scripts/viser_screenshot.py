@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,8 +25,11 @@ from playwright.sync_api import sync_playwright
 
 from handtune.api import Settings
 from handtune.api.server import serve_in_thread
-from handtune.browser import launch_chromium
 from handtune.simulate import movement_target
+
+# The chromium helper is test-only and lives in tests/chromium.py: put tests/ on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from chromium import launch_chromium
 
 
 def free_port() -> int:

@@ -1,13 +1,19 @@
-"""Fixtures for the browser tests: a real server in a subprocess and Debian's headless chromium.
+"""Fixtures and helpers for the browser tests (``test_browser_*``): a real server in a
+subprocess, Debian's headless chromium (``chromium``), a signed-in page, and the REST calls a
+view's test uses to set up the state it needs (a session, a decoder, the live loop).
 
 The server runs ``handtune.api.create_app`` under uvicorn on a free port with a temporary data
 directory and the viser viewer on another free port, exactly as ``handtune serve`` would; the
-browser is ``/usr/bin/chromium`` driven by Playwright (never ``playwright install``).
-Import the fixtures into a test module with ``from browser_support import *``.
+browser is ``/usr/bin/chromium`` driven by Playwright (never ``playwright install``). Both are
+module-scoped: each ``test_browser_*`` module has its own server and store, and each of its
+tests sets up what it needs through the API, so any test runs alone or in any order.
+Import the fixtures into a test module by name (``from browser_support import browser, ...``).
 """
 
 from __future__ import annotations
 
+import io
+import json
 import os
 import shutil
 import socket
@@ -15,19 +21,29 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
-from handtune.browser import CHROMIUM, launch_chromium
+from chromium import CHROMIUM, CHROMIUM_ARGS, launch_chromium
+from handtune.decoder import effective_gains
 
 REPO = Path(__file__).resolve().parents[1]
 OUTPUT = Path(os.environ.get("HANDTUNE_TEST_OUTPUT", REPO / "test-output"))
 SCREENSHOTS = OUTPUT / "screenshots"
 TOKEN = "browser-test-token"
+VIEWPORT = {"width": 1280, "height": 800}
+
+# The demo participant every view's test works with: 13 movements x 2 trials, 3 s holds (what
+# the Sessions test simulates through the page), trained with the Train view's defaults.
+SIMULATE = {"preset": "amputee-emg", "seed": 0, "trials": 2, "hold_s": 3.0}
+TRAIN = {"channels": 48, "seed": 0}
 
 _SERVER = textwrap.dedent(
     """
@@ -79,12 +95,14 @@ def _wait_healthy(url: str, proc: subprocess.Popen, log: Path, timeout: float = 
 
 
 @pytest.fixture(scope="module")
-def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def live_server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     """``handtune``'s app under uvicorn in a subprocess, on free ports, with a fresh store."""
     data_dir = tmp_path_factory.mktemp("store")
     port, viser_port = free_port(), free_port()
     OUTPUT.mkdir(parents=True, exist_ok=True)
-    log = OUTPUT / "browser-server.log"
+    log = OUTPUT / f"browser-server-{request.module.__name__}.log"
     env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning"}
     with open(log, "w") as out:
         proc = subprocess.Popen(
@@ -124,6 +142,50 @@ def browser() -> Iterator[object]:
             b.close()
 
 
+@pytest.fixture()
+def api(live_server: LiveServer) -> Iterator[httpx.Client]:
+    with live_server.client() as client:
+        yield client
+
+
+# -- the page ------------------------------------------------------------------------------------
+@dataclass
+class Dashboard:
+    """A signed-in page and the uncaught errors it raised."""
+
+    page: Any
+    errors: list[str] = field(default_factory=list)
+
+    def check_no_errors(self) -> None:
+        assert self.errors == [], f"uncaught errors in the page: {self.errors}"
+
+
+@contextmanager
+def open_dashboard(browser, server: LiveServer, viewport: dict | None = None,
+                   path: str = "/") -> Iterator[Dashboard]:
+    """A fresh browser context opened with the token (the server sets the cookie and the page
+    drops the token from the address bar), ready (``body[data-ready='1']``)."""
+    context = browser.new_context(viewport=viewport or VIEWPORT)
+    try:
+        page = context.new_page()
+        page.set_default_timeout(30_000)
+        dashboard = Dashboard(page)
+        page.on("pageerror", lambda err: dashboard.errors.append(str(err)))
+        separator = "&" if "?" in path else "?"
+        page.goto(f"{server.url}{path}{separator}token={server.token}")
+        page.wait_for_selector("body[data-ready='1']")
+        yield dashboard
+    finally:
+        context.close()
+
+
+@pytest.fixture()
+def dashboard(browser, live_server: LiveServer) -> Iterator[Dashboard]:
+    """The dashboard at 1280 x 800, signed in; the test calls ``check_no_errors()`` last."""
+    with open_dashboard(browser, live_server) as d:
+        yield d
+
+
 def screenshot(page, name: str, *, docs: bool = False, **kwargs) -> Path:
     """Save a screenshot under the test output; with ``docs`` and ``HANDTUNE_DOCS_SCREENSHOTS=1``
     also into docs/screenshots (so a normal run leaves the work tree alone)."""
@@ -139,4 +201,138 @@ def screenshot(page, name: str, *, docs: bool = False, **kwargs) -> Path:
     return path
 
 
-__all__ = ["CHROMIUM", "LiveServer", "browser", "free_port", "live_server", "screenshot"]
+def frame_image(page):
+    """The viser viewer's iframe as an RGB image."""
+    from PIL import Image
+
+    return Image.open(io.BytesIO(page.locator("#viewer-frame").screenshot())).convert("RGB")
+
+
+UNLABELLED = """() => Array.from(document.querySelectorAll("input, select, textarea, button"))
+  .filter((el) => el.type !== "hidden")
+  .filter((el) => !(el.labels && el.labels.length) && !el.getAttribute("aria-label")
+    && !el.getAttribute("aria-labelledby") && !(el.tagName === "BUTTON" && el.textContent.trim()))
+  .map((el) => el.outerHTML.slice(0, 120))"""
+
+
+# -- waiting -------------------------------------------------------------------------------------
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.1):
+    """``predicate()``'s first truthy value; fails naming ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def wait_job(api: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
+    """The job once it is done; fails with its row when it failed or did not finish."""
+    def finished():
+        job = api.get(f"/api/jobs/{job_id}").json()
+        return job if job["state"] in ("done", "failed") else None
+
+    job = wait_for(finished, timeout, f"job {job_id} to finish", interval=0.2)
+    assert job["state"] == "done", job
+    return job
+
+
+# -- state through the API -----------------------------------------------------------------------
+def simulate_session(api: httpx.Client, **changes) -> dict:
+    """A simulated session (:data:`SIMULATE`) stored through ``POST /api/sessions/simulate``."""
+    r = api.post("/api/sessions/simulate", json={**SIMULATE, **changes})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def ensure_session(api: httpx.Client) -> dict:
+    """The store's first session, simulated when there is none."""
+    sessions = api.get("/api/sessions").json()
+    return sessions[0] if sessions else simulate_session(api)
+
+
+def train_decoder(api: httpx.Client, session_id: str, **changes) -> dict:
+    """A decoder trained on the session through the API (:data:`TRAIN`), its row."""
+    r = api.post(f"/api/sessions/{session_id}/decoders", json={**TRAIN, **changes})
+    assert r.status_code == 202, r.text
+    job = wait_job(api, r.json()["id"])
+    return api.get(f"/api/decoders/{job['result']['decoder']}").json()
+
+
+def ensure_decoder(api: httpx.Client) -> dict:
+    """The newest decoder (the one the page opens on), trained when there is none."""
+    decoders = api.get("/api/decoders").json()
+    return decoders[-1] if decoders else train_decoder(api, ensure_session(api)["id"])
+
+
+def start_live(api: httpx.Client, decoder_id: str) -> dict:
+    """The closed-loop simulated participant on this decoder (as the dock starts it)."""
+    r = api.post("/api/live/start", json={"decoder": decoder_id, "source": {"kind": "simulator"}})
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def stop_live(api: httpx.Client) -> None:
+    """Stop the live loop when it runs (the hand ramps to rest first)."""
+    if api.get("/api/live").json().get("state") == "running":
+        r = api.post("/api/live/stop")
+        assert r.status_code == 200, r.text
+
+
+def ticks(server: LiveServer, seconds: float, limit: int = 400) -> list[dict]:
+    """The live stream's ticks for ``seconds`` (a fresh WebSocket, as the page connects)."""
+    from websockets.sync.client import connect
+
+    url = server.url.replace("http://", "ws://") + f"/api/live/ws?token={server.token}"
+    out: list[dict] = []
+    deadline = time.monotonic() + seconds
+    with connect(url, open_timeout=10) as ws:
+        while time.monotonic() < deadline and len(out) < limit:
+            try:
+                message = json.loads(ws.recv(timeout=max(0.05, deadline - time.monotonic())))
+            except TimeoutError:
+                break
+            if isinstance(message, dict) and isinstance(message.get("output"), list):
+                out.append(message)
+    return out
+
+
+def arrays(params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(thresholds, effective gains), each (D, 2), of an API parameter set."""
+    dofs = params["dofs"]
+    thresholds = np.array([[d["threshold"]["pos"], d["threshold"]["neg"]] for d in dofs])
+    gains = np.array([[d["gain"]["pos"], d["gain"]["neg"]] for d in dofs])
+    enabled = np.array([d["enabled"] for d in dofs])
+    return thresholds, effective_gains(gains, enabled)
+
+
+__all__ = [
+    "CHROMIUM",
+    "CHROMIUM_ARGS",
+    "SIMULATE",
+    "TRAIN",
+    "UNLABELLED",
+    "VIEWPORT",
+    "Dashboard",
+    "LiveServer",
+    "api",
+    "arrays",
+    "browser",
+    "dashboard",
+    "ensure_decoder",
+    "ensure_session",
+    "frame_image",
+    "free_port",
+    "launch_chromium",
+    "live_server",
+    "open_dashboard",
+    "screenshot",
+    "simulate_session",
+    "start_live",
+    "stop_live",
+    "ticks",
+    "train_decoder",
+    "wait_for",
+    "wait_job",
+]

@@ -200,7 +200,8 @@ def test_start_errors_name_the_problem(server):
     r = client.post("/api/live/start", json={
         "decoder": decoder_id, "source": {"kind": "lsl", "name": "no-such-stream",
                                           "timeout_s": 0.2}})
-    assert r.status_code == 422 and "no stream" in r.json()["detail"]
+    assert r.status_code == 422
+    assert r.json()["detail"].startswith("source lsl: no LSL stream with name 'no-such-stream'")
     r = client.post("/api/live/start", json={"decoder": decoder_id,
                                              "source": {"kind": "simulator", "preset": "x",
                                                         "seed": 0}})
@@ -253,3 +254,141 @@ def test_websocket_with_the_cookie_alone_needs_the_own_origin(server):
     with pytest.raises(InvalidStatus):
         connect(url, additional_headers=cookie, origin=other, open_timeout=5)
     connect(url, additional_headers=cookie, origin=running.url, open_timeout=5).close()
+
+
+class Pusher:
+    """A real LSL outlet on loopback sending feature frames at 30 Hz from a script:
+    ``frame(k)`` -> (C,) or None (send nothing that tick)."""
+
+    def __init__(self, n_channels: int, frame):
+        import pylsl
+
+        self.name = f"handtune-frames-{uuid.uuid4().hex}"
+        info = pylsl.StreamInfo(self.name, "Features", n_channels, 30.0, "float32", self.name)
+        self.outlet = pylsl.StreamOutlet(info)
+        self.frame = frame
+        self.k = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        start = time.perf_counter()
+        while not self._stop.is_set():
+            frame = self.frame(self.k)
+            if frame is not None:
+                self.outlet.push_sample(np.asarray(frame, dtype=np.float32).tolist())
+            self.k += 1
+            self._stop.wait(max(0.0, start + self.k / 30 - time.perf_counter()))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+def _wait_for(client, predicate, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        status = client.get("/api/live").json()
+        if predicate(status):
+            return status
+        assert time.monotonic() < deadline, f"timed out; last status {status}"
+        time.sleep(0.05)
+
+
+def test_lsl_frames_alternating_nan_latch_a_fault_and_the_hand_rests(server):
+    running, client, session_id, decoder_id = server
+    features = running.app.state.store.load_session(session_id).features
+    mode = {"bad": False}
+    nan = np.full(features.shape[1], np.nan)
+
+    def frame(k):
+        return nan if mode["bad"] and k % 2 else features[k % len(features)]
+
+    pusher = Pusher(features.shape[1], frame)
+    listener = None
+    try:
+        r = client.post("/api/live/start", json={
+            "decoder": decoder_id, "source": {"kind": "lsl", "name": pusher.name,
+                                              "timeout_s": 5}})
+        assert r.status_code == 200, r.text
+        _wait_for(client, lambda s: s["ticks"]["count"] > 30)
+        assert client.post("/api/live/resume").status_code == 409  # no fault to clear
+        listener = Listener(running)
+        mode["bad"] = True
+        status = _wait_for(client, lambda s: s["state"] == "fault")
+        assert "bad frame" in status["fault"] and status["faults"]["faults"] == 1
+        status = _wait_for(client, lambda s: s["last"]["command"] == [0.0] * 6, timeout=2)
+        assert status["state"] == "fault" and status["faults"]["nonfinite_frames"] >= 4
+        time.sleep(1.0)  # bad frames keep coming: the hand stays at rest
+        commands = np.array([m["command"] for m in listener.messages])
+        assert np.all(commands[-20:] == 0.0)
+        # One trip to rest: |command| never grows back once the NaN frames began.
+        first_bad = len(commands) - int(30 * 1.0) - 20
+        tail = np.abs(commands[max(first_bad, 0):]).sum(axis=1)
+        assert np.count_nonzero(np.diff(tail) > 0.05) == 0
+        mode["bad"] = False
+        resumed = client.post("/api/live/resume")
+        assert resumed.status_code == 200 and resumed.json()["state"] in ("running", "fault")
+        _wait_for(client, lambda s: s["state"] == "running" and s["fault"] is None)
+    finally:
+        if listener is not None:
+            listener.close()
+        client.post("/api/live/stop")
+        pusher.close()
+
+
+def test_lsl_garbage_frames_are_implausible_and_a_stall_rests(server):
+    running, client, session_id, decoder_id = server
+    features = running.app.state.store.load_session(session_id).features
+    mode = {"garbage": False, "silent": False}
+    garbage = np.full(features.shape[1], 3e38)
+
+    def frame(k):
+        if mode["silent"]:
+            return None
+        return garbage if mode["garbage"] else features[k % len(features)]
+
+    pusher = Pusher(features.shape[1], frame)
+    try:
+        r = client.post("/api/live/start", json={
+            "decoder": decoder_id, "source": {"kind": "lsl", "name": pusher.name,
+                                              "timeout_s": 5}})
+        assert r.status_code == 200, r.text
+        _wait_for(client, lambda s: s["ticks"]["count"] > 30)
+        mode["garbage"] = True
+        status = _wait_for(client, lambda s: s["state"] == "fault", timeout=3)
+        assert status["faults"]["implausible_frames"] >= 6
+        assert status["faults"]["nonfinite_frames"] == 0
+        _wait_for(client, lambda s: s["last"]["command"] == [0.0] * 6, timeout=2)
+        mode.update(garbage=False, silent=True)
+        assert client.post("/api/live/resume").status_code == 200
+        status = _wait_for(client, lambda s: s["faults"]["stalls"] >= 1, timeout=3)
+        assert status["last"]["command"] == [0.0] * 6
+    finally:
+        client.post("/api/live/stop")
+        pusher.close()
+
+
+def test_what_drives_the_hand_cannot_be_deleted_and_a_failed_start_changes_nothing(server):
+    running, client, session_id, decoder_id = server
+    r = client.post("/api/live/start", json={"decoder": decoder_id,
+                                             "source": {"kind": "replay"}})
+    assert r.status_code == 200, r.text
+    started = r.json()["started"]
+    try:
+        r = client.delete(f"/api/decoders/{decoder_id}")
+        assert r.status_code == 409 and "drives the hand" in r.json()["detail"]
+        r = client.delete(f"/api/sessions/{session_id}")
+        assert r.status_code == 409, r.text
+        assert decoder_id in r.json()["detail"] or session_id in r.json()["detail"]
+        r = client.post("/api/live/start", json={
+            "decoder": decoder_id, "source": {"kind": "lsl", "name": "absent-stream",
+                                              "timeout_s": 0.2}})
+        assert r.status_code == 422
+        status = client.get("/api/live").json()
+        assert status["state"] == "running" and status["started"] == started
+        assert status["decoder"] == decoder_id and status["source"]["kind"] == "replay"
+    finally:
+        client.post("/api/live/stop")
+    assert client.get(f"/api/decoders/{decoder_id}").status_code == 200

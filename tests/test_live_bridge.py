@@ -18,6 +18,7 @@ class _Store:
         self.decoder = decoder
         self.versions = [defaults_for(decoder)]
         self.param_listeners = []
+        self.busy_checks = []
 
     def get_decoder(self, ident):
         return {"id": ident, "session": None}

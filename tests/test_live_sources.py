@@ -90,7 +90,7 @@ def test_lsl_source_refuses_a_missing_stream_or_a_wrong_channel_count():
 
     with pytest.raises(ValueError, match="exactly one"):
         LslSource(5)
-    with pytest.raises(SourceError, match="no stream"):
+    with pytest.raises(SourceError, match="no LSL stream"):
         LslSource(5, name=f"absent-{uuid.uuid4().hex}", timeout_s=0.2).open()
     name = f"handtune-test-{uuid.uuid4().hex}"
     outlet = pylsl.StreamOutlet(pylsl.StreamInfo(name, "EMG", 3, 30, pylsl.cf_float32, name))

@@ -20,6 +20,7 @@ import scipy.fft
 
 MAX_LAG_S = 1.0  # the longest reaction lag searched, seconds (docs/design.md, "Lag": 0-1 s)
 _EPS = np.finfo(np.float64).eps
+_LOOSE = 1e-9  # a score bound above which the lag is scored directly
 _BLOCK_ROWS = 512  # rows of the features centred at a time (never a centred copy of them all)
 
 
@@ -137,6 +138,11 @@ def _fft_scores(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[np.ndarray,
         terms = a2.size + 64 * np.log2(size)
         whole = np.sqrt(head[0]) * np.sqrt(tail[0])
         bound = 8 * _EPS * terms * (whole / norms + 1.0)
+    # Where that bound is loose (an overlap with almost no energy: the FFT's rounding of the
+    # whole signals swamps it), the lag is scored directly.
+    loose = np.flatnonzero(~(bound <= _LOOSE))
+    scores[loose] = [_direct_score(a, b, int(lag)) for lag in loose]
+    bound[loose] = 0.0
     return scores, bound
 
 

@@ -92,6 +92,7 @@ class Decoder:
         rest = np.all(kinematics == 0.0, axis=1)
         features = aligned.features[index]
         self.baseline_ = (features[rest] if rest.any() else features).mean(axis=0)
+        self.input_range_ = np.stack([features.min(axis=0), features.max(axis=0)], axis=1)
         features = features - self.baseline_
         lagged = time.perf_counter()
         self.channels_ = np.asarray(select_channels(kinematics, features, self.channels),
@@ -174,6 +175,7 @@ class Decoder:
             "dof_names": list(self.dof_names_),
             "channel_kinds": list(self.channel_kinds_),
             "baseline": self.baseline_.tolist(),
+            "input_range": None if self.input_range_ is None else self.input_range_.tolist(),
             "selected_channels": [int(c) for c in self.channels_],
             "train_trials": [int(t) for t in self.train_trials_],
             "cued": self.cued_.tolist(),
@@ -212,6 +214,13 @@ class Decoder:
         decoder.rate_hz_ = doc.number("rate_hz", low=1e-3, high=1e6)
         decoder.dof_names_, decoder.channel_kinds_ = dof_names, kinds
         decoder.baseline_ = doc.array("baseline", (n_channels,))
+        # Absent in files older than the live loop's plausibility check (then only non-finite
+        # input is a fault).
+        decoder.input_range_ = (doc.array("input_range", (n_channels, 2))
+                                if doc.get("input_range", None) is not None else None)
+        if decoder.input_range_ is not None and np.any(
+                decoder.input_range_[:, 0] > decoder.input_range_[:, 1]):
+            raise ValueError("decoder: input_range: a channel's minimum is above its maximum")
         decoder.channels_ = selected
         decoder.train_trials_ = doc.integers("train_trials", empty_ok=False)
         decoder.cued_ = doc.flags("cued", (d, 2))

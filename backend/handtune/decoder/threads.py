@@ -23,6 +23,7 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
+import threadpoolctl
 from threadpoolctl import ThreadpoolController
 
 LARGE_PROBLEM = 2**24  # elements of a (T, C) block from which BLAS keeps all its threads
@@ -45,6 +46,17 @@ def _blas() -> ThreadpoolController:
     return _controller
 
 
+def _release_control() -> None:
+    """Let this thread set OpenBLAS's thread count: threadpoolctl (3.8 on) lets only one
+    Python thread, the first to set it, change that process-wide count, and ignores the others
+    silently; here the outermost entry and the last exit, in whichever threads they run, do
+    (under the lock, so they never fight each other)."""
+    clear = getattr(getattr(threadpoolctl, "OpenBLASController", None),
+                    "clear_controlling_thread", None)
+    if clear is not None:
+        clear(force=True)
+
+
 @contextlib.contextmanager
 def blas_threads(size: int = 0) -> Iterator[None]:
     """One BLAS thread inside the block, unless ``size`` (elements of the largest matrix the
@@ -56,7 +68,9 @@ def blas_threads(size: int = 0) -> Iterator[None]:
     global _depth, _limiter
     with _lock:
         if _depth == 0:
+            _release_control()
             _limiter = _blas().limit(limits=1)
+            _release_control()
         _depth += 1
     try:
         yield
@@ -65,7 +79,9 @@ def blas_threads(size: int = 0) -> Iterator[None]:
             _depth -= 1
             if _depth == 0:
                 limiter, _limiter = _limiter, None
+                _release_control()
                 limiter.restore_original_limits()
+                _release_control()
 
 
 def one_blas_thread(func: F) -> F:

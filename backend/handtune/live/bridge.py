@@ -36,6 +36,7 @@ class ParamStore(Protocol):
     """What the bridge needs of the store."""
 
     param_listeners: list[ParamListener]
+    busy_checks: list[Callable[[Sequence[str]], str | None]]
 
     def get_decoder(self, ident: str) -> dict[str, Any]: ...
 
@@ -69,17 +70,30 @@ class LiveBridge:
 
     # -- lifecycle (the app's lifespan) -----------------------------------------------------------
     def start(self) -> None:
-        """Subscribe to parameter changes."""
+        """Subscribe to parameter changes; refuse deletes of what drives the hand."""
         if not self._subscribed:
             self.store.param_listeners.append(self._params_changed)
+            self.store.busy_checks.append(self._in_use)
             self._subscribed = True
 
     def stop(self) -> None:
         """Unsubscribe, stop the loop (hand to rest) and every task."""
         if self._subscribed:
             self.store.param_listeners.remove(self._params_changed)
+            self.store.busy_checks.remove(self._in_use)
             self._subscribed = False
         self.service.shutdown()
+
+    def _in_use(self, subjects: Sequence[str]) -> str | None:
+        """Why a delete of ``subjects`` (session and decoder ids) must wait, or None."""
+        decoder_id, replayed = self.service.in_use()
+        if decoder_id is not None and decoder_id in subjects:
+            return (f"decoder {decoder_id} drives the hand; stop the live loop (POST "
+                    "/api/live/stop) before deleting it")
+        if replayed is not None and replayed in subjects:
+            return (f"the live loop replays session {replayed}; stop it (POST /api/live/stop) "
+                    "before deleting it")
+        return None
 
     def _params_changed(self, decoder_id: str, params: ParamSet) -> None:
         loop = self.service.running_loop()

@@ -28,7 +28,7 @@ import numpy as np
 from ..decoder import Decoder, modify
 from .clock import Clock, RealClock
 from .control import LiveParams, control_step
-from .safety import FaultCounts, Safety, SafetyConfig, Verdict
+from .safety import BAD_FRAMES, FaultCounts, Safety, SafetyConfig, Verdict
 from .tick import Feedback, Sink, Source, Tick, cue_of
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,7 @@ class LoopStats:
 
 @dataclasses.dataclass(frozen=True)
 class LoopStatus:
-    state: str  # "idle", "running", "stopping", "stopped", "failed"
+    state: str  # "idle", "running", "fault", "stopping", "stopped", "failed"
     rate_hz: float
     source: str
     params_version: str | int | None
@@ -79,6 +79,7 @@ class LoopStatus:
     sink_errors: int
     error: str | None
     priority: str  # the loop thread's scheduling: "SCHED_RR <n>" or "normal"
+    fault: str | None = None  # why the hand is held at rest (state "fault")
 
 
 class _State:
@@ -97,6 +98,7 @@ class _State:
         self.lateness = np.zeros(STATS_WINDOW)
         self.periods = np.zeros(STATS_WINDOW)
         self.last_start: float | None = None
+        self.soft_start = False  # after a resume: commands ramp from rest to the decoder's
 
 
 class LiveLoop:
@@ -149,7 +151,10 @@ class LiveLoop:
         self._params = params
         self._director: Director | None = None
         self._sinks: tuple[Sink, ...] = tuple(sinks)
-        self._safety = Safety(self.n_channels, self.period, safety)
+        input_range = getattr(decoder, "input_range_", None)
+        self._safety = Safety(
+            self.n_channels, self.period, safety, watched=decoder.channels_,
+            input_range=None if input_range is None else input_range[decoder.channels_])
         self._stepper = decoder.stepper()
         self._state = _State(self.n_dofs)
         self._last: Tick | None = None
@@ -220,8 +225,10 @@ class LiveLoop:
             jitter_p99_ms=ms(np.abs(periods - self.period), "p99"),
             lateness_p99_ms=ms(lateness, "p99"),
         )
+        fault = self._safety.fault
         return LoopStatus(
-            state=self._run_state,
+            state="fault" if fault is not None and self._run_state == "running" else self._run_state,
+            fault=fault,
             rate_hz=self.rate_hz,
             source=getattr(self.source, "kind", type(self.source).__name__),
             params_version=self._params.version,
@@ -267,6 +274,11 @@ class LiveLoop:
             if thread.is_alive():  # the ramp did not finish in time: end it now
                 self._abort.set()
                 thread.join(timeout)
+
+    def resume(self) -> bool:
+        """Clear a latched fault (on the next tick; the commands then ramp back from rest).
+        False when the loop holds no fault."""
+        return self._safety.request_resume()
 
     def open(self) -> None:
         """Open the source now (so that a start can report a failure); ``run`` otherwise
@@ -367,18 +379,24 @@ class LiveLoop:
             log.debug("live source read failed", exc_info=True)
             verdict, frame = safety.source_error()
         raw, output = st.raw, np.zeros(self.n_dofs)
-        if stopping:
-            command = safety.ramp(st.command)
-        elif verdict is Verdict.OK:
+        if safety.take_resume():  # the clinician resumed after a fault: ramp back from rest
+            st.soft_start = True
+        if verdict is Verdict.OK:
             raw = self._stepper.step(frame)
             output = modify(raw, params.thresholds, params.gains)
-            command = control_step(st.command, output, params.velocity, params.top_speed, self.period)
-        elif verdict in (Verdict.NONFINITE, Verdict.WRONG_LENGTH):
-            command = control_step(st.command, output, params.velocity, params.top_speed, self.period)
-        elif verdict is Verdict.SILENT:
-            command = st.command
-        else:  # STALLED
-            command = safety.ramp(st.command)
+            wanted = control_step(st.command, output, params.velocity, params.top_speed,
+                                  self.period)
+        elif verdict is Verdict.SILENT or (verdict in BAD_FRAMES and safety.holds()):
+            wanted = st.command  # hold: the hand stays still
+        else:  # stalled, or bad frames for longer than the hold
+            wanted = safety.ramp(st.command)
+        if stopping or safety.fault is not None:
+            command = safety.ramp(st.command)  # to rest, and stay there
+        elif st.soft_start:
+            command, arrived = safety.limit_rate(st.command, wanted)
+            st.soft_start = not arrived
+        else:
+            command = wanted
         command = safety.guard(command)
         tick = Tick(t=t, seq=st.seq, raw=raw, output=output, command=command, target=target)
         st.raw, st.output, st.command = raw, output, tick.command

@@ -115,28 +115,51 @@ class LiveService:
         """Start live decoding (stopping a running loop first). The source is opened in the
         loop thread's first moments; a source that cannot open fails the start."""
         with self._lock:
-            self._stop_locked()
+            # The new loop's source opens before the running loop is touched: a start that
+            # fails leaves the hand as it was.
             sinks: list[Any] = [self.broadcaster]
             viewer_sink = None
             if self.viewer is not None:
                 viewer_sink = ViewerSink(self.viewer, decoder.dof_names_, self.window)
                 sinks.append(viewer_sink)
-            outlet = None
-            if lsl_outlet:
-                outlet = LslCommandOutlet(decoder.dof_names_, decoder.rate_hz_, name=lsl_outlet)
-                outlet.open()
-                sinks.append(outlet)
             loop = LiveLoop(decoder, source, params, sinks=sinks, safety=self.safety)
             try:
                 loop.open()
             except Exception as exc:  # noqa: BLE001 - reported to the client
-                if outlet is not None:
-                    outlet.close()
                 raise LiveError(422, f"source {source.kind}: {exc}") from None
+            outlet = None
+            if lsl_outlet:
+                try:
+                    outlet = LslCommandOutlet(decoder.dof_names_, decoder.rate_hz_,
+                                              name=lsl_outlet)
+                    outlet.open()
+                except Exception as exc:  # noqa: BLE001 - reported to the client
+                    source.close()
+                    raise LiveError(422, f"lsl_outlet: {exc}") from None
+                loop.add_sink(outlet)
+            self._stop_locked()
             self._running = _Running(decoder_id, loop, dict(source_info or {"kind": source.kind}),
                                      _now(), outlet, viewer_sink)
             loop.start()
             return self.status()
+
+    def resume(self) -> dict[str, Any]:
+        """Clear the running loop's fault: its commands ramp back from rest."""
+        with self._lock:
+            running = self._running
+            if running is None or not running.loop.running:
+                raise LiveError(409, "resume: no live loop is running")
+            if not running.loop.resume():
+                raise LiveError(409, "resume: the live loop holds no fault")
+            return self.status()
+
+    def in_use(self) -> tuple[str | None, str | None]:
+        """(the decoder driving the hand, the session it replays), or Nones."""
+        running = self._running
+        if running is None or not running.loop.running:
+            return None, None
+        info = running.source_info
+        return running.decoder_id, info.get("session") if info.get("kind") == "replay" else None
 
     def stop(self) -> dict[str, Any]:
         """Ramp the hand to rest and stop; cancels a real-time task."""
@@ -219,6 +242,7 @@ class LiveService:
             "faults": faults,
             "last": None if last is None else last.to_dict(),
             "error": st.error,
+            "fault": st.fault,
             **base,
         }
 

@@ -212,7 +212,7 @@ class LslSource:
         *,
         name: str | None = None,
         stream_type: str | None = None,
-        timeout_s: float = 5.0,
+        timeout_s: float = 1.0,
         max_backlog: int = 3,
     ):
         if (name is None) == (stream_type is None):
@@ -232,11 +232,12 @@ class LslSource:
         prop, value = ("name", self.name) if self.name is not None else ("type", self.stream_type)
         streams = pylsl.resolve_byprop(prop, value, 1, self.timeout_s)
         if not streams:
-            raise SourceError(f"lsl: no stream with {prop} {value!r} within {self.timeout_s} s")
+            raise SourceError(f"no LSL stream with {prop} {value!r} found within "
+                              f"{self.timeout_s:g} s")
         info = streams[0]
         if info.channel_count() != self.n_channels:
             raise SourceError(
-                f"lsl: stream {info.name()!r} has {info.channel_count()} channels, the decoder "
+                f"LSL stream {info.name()!r} has {info.channel_count()} channels, the decoder "
                 f"expects {self.n_channels}"
             )
         inlet = pylsl.StreamInlet(info, max_buflen=2, recover=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import sqlite3
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from .db import Database, dumps, new_id, utc_now
@@ -26,6 +26,9 @@ class JobRepository:
     def __init__(self, db: Database, owner: str):
         self.db = db
         self.owner = owner
+        # Other users of stored sessions and decoders (the live loop): each is called with the
+        # ids a delete would remove and returns why one of them cannot go, or None.
+        self.busy_checks: list[Callable[[Sequence[str]], str | None]] = []
 
     def create(
         self, kind: str, subject: str | None, request: Mapping[str, Any] | None = None
@@ -119,6 +122,10 @@ class JobRepository:
         if job is not None:
             raise Busy(f"{kind} {ident!r}: {job['kind']} job {job['id']} is still working on "
                        "it; wait for it to finish")
+        for check in list(self.busy_checks):
+            reason = check(subjects)
+            if reason is not None:
+                raise Busy(f"{kind} {ident!r}: {reason}")
 
     # -- recovery --------------------------------------------------------------------------
     def fail_interrupted(self) -> int:

@@ -50,6 +50,7 @@ class Store:
 
         # Called as listener(decoder_id, params) after every committed parameter change.
         self.param_listeners = self.parameters.listeners
+        self.busy_checks = self.jobs.busy_checks
         self.tmp_path = db.tmp_path
 
         self.add_session = self.sessions.add

@@ -56,7 +56,8 @@ class LslSpec(Strict):
     kind: Literal["lsl"]
     name: str | None = Field(None, max_length=200)
     type: str | None = Field(None, max_length=200)
-    timeout_s: float = Field(5.0, gt=0, le=60)
+    timeout_s: float = Field(1.0, gt=0, le=60, description="how long to look for the stream "
+                             "(a stream on this network answers within milliseconds)")
     max_backlog: int = Field(3, ge=1, le=3000)
 
 
@@ -112,6 +113,8 @@ class LiveOut(BaseModel):
     faults: Faults | None
     last: TickOut | None
     error: str | None = None
+    fault: str | None = Field(None, description="state 'fault': why the hand is held at rest "
+                              "(until POST /api/live/resume or stop)")
     clients: int
     viewer: str | None
     task: str | None
@@ -182,6 +185,13 @@ def start_live(body: StartRequest, request: Request) -> dict[str, Any]:
 def stop_live(request: Request) -> dict[str, Any]:
     """Ramp every command to rest, then stop (cancels a real-time task)."""
     return _live(request).service.stop()
+
+
+@router.post("/api/live/resume", response_model=LiveOut)
+def resume_live(request: Request) -> dict[str, Any]:
+    """Leave state ``fault``: the commands ramp back from rest to what the decoder says.
+    409 when the loop holds no fault."""
+    return _live(request).service.resume()
 
 
 @router.websocket("/api/live/ws")

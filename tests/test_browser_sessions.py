@@ -1,0 +1,96 @@
+"""The Sessions view in a real browser (issue 7 §4): an invalid upload shows the API's error
+where the upload was made; the simulate form refuses what the server's limits refuse; a
+simulated demo participant is listed and previewed. The store starts empty (this module's own
+server). Screenshots: sessions-upload-error, sessions (docs)."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from browser_support import api, browser, dashboard, live_server, screenshot  # noqa: F401
+
+pytestmark = pytest.mark.browser
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+expect = playwright_api.expect
+
+
+def test_sessions_upload_simulate_and_preview(dashboard, api):  # noqa: F811 - fixtures
+    page = dashboard.page
+    assert api.get("/api/sessions").json() == []
+    expect(page.locator("#view-sessions")).to_be_visible()  # no decoder yet: Sessions first
+
+    # -- an invalid upload shows the API's error where the upload was made ----------------------
+    page.set_input_files(
+        "#upload-file",
+        files=[
+            {
+                "name": "broken.npz",
+                "mimeType": "application/octet-stream",
+                "buffer": b"this is not a zip archive",
+            }
+        ],
+    )
+    page.click("#upload-button")
+    error = page.locator("#upload-error")
+    expect(error).to_be_visible()
+    expect(error).to_contain_text("zip")
+    screenshot(page, "sessions-upload-error", docs=True)
+    assert api.get("/api/sessions").json() == []
+
+    # -- the trials field refuses what the server refuses, naming the server's limit ------------
+    limit = api.get("/api/limits").json()["simulate"]["trials"]
+    assert (limit["type"], limit["min"], limit["max"], limit["max_exclusive"]) == (
+        "integer", 1, 8, False)
+    trials = page.locator("#simulate-trials")
+    trials.fill("20")
+    expect(trials).to_have_attribute("aria-invalid", "true")
+    expect(trials).to_have_attribute("title", re.compile(rf"up to {limit['max']}\b.*typed 20"))
+    trials.press("Enter")  # submit the form with 20 in the field
+    refusal = page.locator("#simulate-error")
+    expect(refusal).to_be_visible()
+    expect(refusal).to_contain_text(f"up to {limit['max']}")
+    expect(refusal).to_contain_text("you typed 20")
+    assert api.get("/api/sessions").json() == [], "the refused form reached the server"
+
+    # -- simulate a demo participant ------------------------------------------------------------
+    page.fill("#simulate-trials", "2")
+    expect(trials).not_to_have_attribute("aria-invalid", "true")
+    page.fill("#simulate-hold", "3")
+    page.click("#simulate-button")
+    row = page.locator("#sessions-table tbody tr")
+    expect(row).to_have_count(1)
+    expect(row).to_contain_text("192 neural, 528 EMG")
+    expect(row).to_contain_text("26")  # 13 movements x 2 trials
+    expect(refusal).to_be_hidden()
+    [stored] = api.get("/api/sessions").json()
+    assert stored["n_trials"] == 26
+    row.get_by_role("button", name="Preview").click()
+    page.wait_for_selector("#session-preview-chart .scatterlayer .trace")
+    screenshot(page, "sessions", docs=True, full_page=True)
+    dashboard.check_no_errors()
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: frontend/js/limits.js guardField's blur handler puts the last valid value (4) back "
+    "into an invalid field before the form's submit handler reads it, so clicking Simulate "
+    "with 9 trials simulates 4 trials per movement without a word (Enter, which does not "
+    "blur, is refused as it should be); the same holds for every guarded field (Train, task)"))
+def test_clicking_simulate_refuses_an_invalid_trials_entry(dashboard, api):  # noqa: F811
+    page = dashboard.page
+    before = {s["id"] for s in api.get("/api/sessions").json()}
+    max_trials = api.get("/api/limits").json()["simulate"]["trials"]["max"]
+    page.fill("#simulate-trials", str(max_trials + 1))
+    page.click("#simulate-button")  # the click blurs the field first
+    refusal = page.locator("#simulate-error")
+    # Whichever comes first: the refusal, or a simulation the click started.
+    expect(page.locator("#simulate-error:not([hidden]), #simulate-status:has-text('Simulated')")
+           ).to_be_visible(timeout=60_000)
+    added = [s["id"] for s in api.get("/api/sessions").json() if s["id"] not in before]
+    for ident in added:  # leave the store as it was for this module's other test
+        assert api.delete(f"/api/sessions/{ident}").status_code == 204
+    assert added == [], f"clicking Simulate with {max_trials + 1} trials simulated a session"
+    expect(refusal).to_contain_text(f"up to {max_trials} (you typed {max_trials + 1})")
+    dashboard.check_no_errors()
