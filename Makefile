@@ -26,10 +26,10 @@ test: $(BIN)/.installed-test
 	bash scripts/install-chromium.sh
 	$(BIN)/python -m pytest
 
+# A simulated participant and a trained decoder, into the store `make serve` opens: both show
+# in the dashboard (Sessions, Tune) with the KF / MKF scores printed here.
 demo: $(BIN)/.installed
-	$(BIN)/handtune simulate sessions/demo.npz --preset amputee-emg --seed 0
-	$(BIN)/handtune train sessions/demo.npz -o sessions/demo-decoder.json
-	$(BIN)/handtune evaluate sessions/demo.npz
+	$(BIN)/handtune demo --data-dir sessions --preset amputee-emg --seed 0
 
 bench: $(BIN)/.installed-test
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

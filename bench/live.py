@@ -7,7 +7,8 @@ Runs the real server in-process (uvicorn in a thread, viser on a free port) on a
 amputee-emg session (720 channels, 48 selected), replays it with 3 WebSocket clients
 connected and PATCHes a threshold while it runs; then the same with the closed-loop simulator.
 Targets (issue 6): tick <= 2 ms mean, <= 5 ms p99; jitter p99 <= 5 ms; a parameter change
-visible <= 1 tick after the PATCH returns. Prints figures; asserts nothing.
+visible <= 1 tick after the PATCH returns; then (issue 13) 0 dropped and <= 1 late tick in 1,000
+while the server is hammered (bench/hammer.py). Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -109,12 +110,10 @@ def run_phase(running, client, decoder_id: str, source: dict, seconds: float, pa
               n_clients: int = 3) -> None:
     ws_url = running.url.replace("http://", "ws://") + f"/api/live/ws?token={running.token}"
     clients = [Client(ws_url) for _ in range(n_clients)]
-    live = running.app.state.live
     r = client.post("/api/live/start", json={"decoder": decoder_id, "source": source})
     r.raise_for_status()
     time.sleep(1.0)  # warm up
-    loop = live.running_loop()
-    base_ticks = loop.status().stats.ticks
+    base_ticks = client.get("/api/live").json()["ticks"]["count"]
     t, g, _, _ = running.app.state.store.params(decoder_id).arrays()
     rng = np.random.default_rng(0)
     events = []  # (old value, new value, seq at return, time at return, PATCH round trip)
@@ -130,7 +129,10 @@ def run_phase(running, client, decoder_id: str, source: dict, seconds: float, pa
                              json={"threshold": {"pos": value, "neg": value}})
             returned = time.perf_counter()
             r.raise_for_status()
-            events.append((old, value, loop.last().seq, returned, returned - sent))
+            # The loop runs in the live process: its latest tick, read right after the
+            # return (so "the next tick" may read as 0 when the GET took a tick).
+            seq = client.get("/api/live").json()["last"]["seq"]
+            events.append((old, value, seq, returned, returned - sent))
         else:
             time.sleep(0.05)
     status = client.get("/api/live").json()
@@ -139,8 +141,9 @@ def run_phase(running, client, decoder_id: str, source: dict, seconds: float, pa
         c.close()
     ticks = status["ticks"]
     print(f"\n{source['kind']}: {ticks['count'] - base_ticks} ticks measured with "
-          f"{status['clients']} WebSocket clients, viser {'on' if live.viewer else 'off'}, "
-          f"loop thread {loop.status().priority}, host load average {os.getloadavg()[0]:.1f} "
+          f"{status['clients']} WebSocket clients, viser {'on' if status['viewer'] else 'off'}, "
+          f"loop thread {status['priority']} (live process), host load average "
+          f"{os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} CPUs")
     print(f"  tick cost      mean {ticks['cost_mean_ms']:.3f} ms, p99 {ticks['cost_p99_ms']:.3f} "
           f"ms, max {ticks['cost_max_ms']:.3f} ms")
@@ -192,6 +195,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--patches", type=int, default=20)
     parser.add_argument("--no-viser", action="store_true")
+    parser.add_argument("--hammer-seconds", type=float, default=20.0,
+                        help="then the loop while the server is hammered (bench/hammer.py)")
     args = parser.parse_args()
     data = Path(tempfile.mkdtemp(prefix="handtune-bench-live-"))
     settings = Settings(data_dir=data, port=0, job_executor="thread", frontend_dir=None,
@@ -209,11 +214,22 @@ def main() -> None:
         decoder_id = state["result"]["decoder"]
         print(f"session {session['n_samples']} samples x {session['n_channels']} channels; "
               f"decoder {decoder_id} (48 channels, 6 DOFs)")
-        if running.app.state.viewer is not None:
-            micro(running.app.state.store, decoder_id, running.app.state.viewer)
+        if not args.no_viser:  # the stages alone, with a viewer of this process's own
+            from handtune.viewer import Viewer
+
+            viewer = Viewer.start("127.0.0.1", free_port())
+            try:
+                micro(running.app.state.store, decoder_id, viewer)
+            finally:
+                viewer.stop()
         run_phase(running, client, decoder_id, {"kind": "replay"}, args.seconds,
                   args.patches)
         run_phase(running, client, decoder_id, {"kind": "simulator"}, args.seconds / 2, 0)
+    if args.hammer_seconds > 0:
+        import hammer  # bench/hammer.py, beside this script
+
+        print("\nthe loop while the server is hammered (bench/hammer.py):")
+        hammer.run(args.hammer_seconds)
 
 
 if __name__ == "__main__":

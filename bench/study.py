@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from handtune.evaluate.report import FIGURES, ProgressBar, write_report
-from handtune.evaluate.study import run_study, summarize_study
+from handtune.evaluate.study import run_study
+from handtune.evaluate.summary import summarize_study
 from handtune.simulate import parse_cohort, simulate_session
 
 # The chromium helper is test-only and lives in tests/chromium.py: put tests/ on the path.

@@ -275,7 +275,7 @@ def start_live(api: httpx.Client, decoder_id: str) -> dict:
 
 def stop_live(api: httpx.Client) -> None:
     """Stop the live loop when it runs (the hand ramps to rest first)."""
-    if api.get("/api/live").json().get("state") == "running":
+    if api.get("/api/live").json().get("state") in ("running", "fault"):
         r = api.post("/api/live/stop")
         assert r.status_code == 200, r.text
 
@@ -307,6 +307,23 @@ def arrays(params: dict) -> tuple[np.ndarray, np.ndarray]:
     return thresholds, effective_gains(gains, enabled)
 
 
+def give_reason(page, reason: str | None = None) -> str:
+    """Answer the page's "reason for the change" dialog (recorded in the audit log): keep its
+    prefilled reason or type ``reason``, then Go ahead. Returns the reason given."""
+    from playwright.sync_api import expect
+
+    dialog = page.locator("#reason-dialog")
+    expect(dialog).to_be_visible()
+    field = page.locator("#reason-input")
+    if reason is not None:
+        field.fill(reason)
+    given = field.input_value().strip()
+    assert given, "the reason dialog has no reason"
+    page.click("#reason-ok")
+    expect(dialog).to_be_hidden()
+    return given
+
+
 __all__ = [
     "CHROMIUM",
     "CHROMIUM_ARGS",
@@ -324,6 +341,7 @@ __all__ = [
     "ensure_session",
     "frame_image",
     "free_port",
+    "give_reason",
     "launch_chromium",
     "live_server",
     "open_dashboard",

@@ -111,7 +111,10 @@ def test_whole_flow(server, session_bytes):
     assert r.json()["dofs"] == p1.json()["dofs"]
     history = c.get(f"{base}/history").json()
     assert [h["version"] for h in history] == [1, 2, 3, 4]
-    assert history[1]["actor"] == "clinician A" and history[1]["source"] == "page"
+    # The actor is the account the token belongs to; X-Handtune-Actor is only a note (issue 15).
+    assert history[1]["actor"] == "admin" and history[1]["source"] == "page"
+    first = c.get("/api/audit", params={"decoder": d["id"]}).json()[0]
+    assert (first["user"], first["note"]) == ("admin", "clinician A")
     assert {ch["path"] for ch in history[2]["changes"]} == {"middle_flex.gain.neg",
                                                             "wrist_flex.mode"}
 
@@ -177,7 +180,9 @@ def test_whole_flow(server, session_bytes):
     data = running.app.state.settings.data_dir
     assert list((data / "session_files").iterdir()) == []
     assert list((data / "decoder_files").iterdir()) == []
-    assert len(c.get("/api/audit").json()) == len(audit)  # the audit log stays
+    rows = c.get("/api/audit").json()  # the audit log stays, and the import is an event
+    assert [r["id"] for r in rows if r["kind"] == "param"] == [r["id"] for r in audit]
+    assert [r["path"] for r in rows if r["kind"] == "event"] == ["decoder.import"]
 
 
 def test_access_token_header_query_cookie(tmp_path):
@@ -317,7 +322,7 @@ def test_killed_worker_process_fails_the_job_only(tmp_path, session_bytes):
             job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 96}).json()
             deadline = time.monotonic() + 60
             while c.get(f"/api/jobs/{job['id']}").json()["state"] != "running":
-                assert time.monotonic() < deadline
+                assert time.monotonic() < deadline, f"job {job['id']} never started running"
                 time.sleep(0.01)
             for process in running.app.state.jobs.processes():
                 os.kill(process.pid, 9)
@@ -358,7 +363,8 @@ def test_upload_through_the_importers(server):
     from conftest import make_session
 
     _, c = server
-    session = make_session(n_channels=4, meta={"participant": "P9"})
+    # 8 trials: 2 of each of the 4 movements (a movement with 1 trial cannot train: 422)
+    session = make_session(n_trials=8, n_channels=4, meta={"participant": "P9"})
     buffer = io.BytesIO()
     scipy.io.savemat(buffer, {
         "features": session.features, "kinematics": session.kinematics,
@@ -407,7 +413,7 @@ def test_shutdown_and_restart_fail_unfinished_jobs(tmp_path, session_bytes, monk
             job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 8}).json()
             deadline = time.monotonic() + 30
             while c.get(f"/api/jobs/{job['id']}").json()["state"] != "running":
-                assert time.monotonic() < deadline
+                assert time.monotonic() < deadline, f"job {job['id']} never started running"
                 time.sleep(0.01)
     finally:
         release.set()
@@ -653,3 +659,42 @@ def test_a_session_or_decoder_a_job_works_on_cannot_be_deleted(tmp_path, session
         assert c.get(f"/api/decoders/{d['id']}/params").json()["version"] == 1
         assert c.delete(f"/api/sessions/{s['id']}").status_code == 204
         assert c.get("/api/decoders").json() == []
+
+
+def test_limits_are_the_bounds_the_server_enforces(server):
+    _, c = server
+    r = c.get("/api/limits")
+    assert r.status_code == 200
+    limits = r.json()
+    assert {"params", "simulate", "train", "optimize", "frontier", "live", "task"} <= set(limits)
+    threshold, gain = limits["params"]["threshold"], limits["params"]["gain"]
+    assert (threshold["min"], threshold["max"], threshold["max_exclusive"]) == (0.0, 0.95, True)
+    assert (gain["min"], gain["max"], gain["max_exclusive"]) == (0.0, 10.0, False)
+    assert limits["params"]["modes"][:2] == ["position", "velocity"]
+    assert limits["params"]["default_mode"] == "position"
+    trials = limits["simulate"]["trials"]
+    assert (trials["type"], trials["min"], trials["max"], trials["default"]) == (
+        "integer", 1, 8, 4)
+    channels = limits["train"]["channels"]
+    assert (channels["type"], channels["min"], channels["min_exclusive"]) == ("integer", 1, False)
+    task = limits["task"]
+    assert {"trials", "duration_s", "rest_s", "target", "window"} <= set(task)  # the page's
+    assert (task["trials"]["min"], task["trials"]["max"]) == (1, 20)
+    assert (task["duration_s"]["min"], task["duration_s"]["min_exclusive"],
+            task["duration_s"]["max"]) == (0, True, 60)
+    assert (task["rest_s"]["min"], task["rest_s"]["min_exclusive"]) == (0, False)
+    assert (task["target"]["max"], task["window"]["max"]) == (1, 0.5)
+    assert task["window"]["default"] == 0.05
+    # What is reported is what is refused, just past each bound.
+    for path, body, field in [
+        ("/api/sessions/simulate", {"trials": trials["max"] + 1}, "trials"),
+        ("/api/sessions/simulate", {"trials": trials["min"] - 1}, "trials"),
+        ("/api/sessions/ses-nope/decoders", {"channels": channels["min"] - 1}, "channels"),
+        ("/api/live/task", {"trials": task["trials"]["max"] + 1}, "trials"),
+        ("/api/live/task", {"duration_s": task["duration_s"]["min"]}, "duration_s"),
+        ("/api/live/task", {"window": task["window"]["max"] * 1.01}, "window"),
+    ]:
+        r = c.post(path, json=body)
+        assert r.status_code == 422 and r.json()["detail"].startswith(f"{field}:"), (
+            path, body, r.text)
+    assert c.get("/api/sessions").json() == []

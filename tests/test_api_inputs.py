@@ -8,6 +8,7 @@ import http.client
 import io
 import json
 import pickle
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -60,6 +61,18 @@ def zip_bomb() -> bytes:
     return bytes(data)
 
 
+def finished_job(client: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
+    """The job once done; fails with its last row when it failed or is still running after
+    ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while (job := client.get(f"/api/jobs/{job_id}").json())["state"] not in ("done", "failed"):
+        if time.monotonic() > deadline:
+            pytest.fail(f"job {job_id} still {job['state']} after {timeout} s: {job}")
+        time.sleep(0.05)
+    assert job["state"] == "done", job
+    return job
+
+
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     data = tmp_path_factory.mktemp("inputs") / "data"
@@ -75,10 +88,7 @@ def env(tmp_path_factory):
         with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
             sid = c.post("/api/sessions", files={"file": ("s.npz", good)}).json()["id"]
             job = c.post(f"/api/sessions/{sid}/decoders", json={"channels": 8}).json()
-            while (j := c.get(f"/api/jobs/{job['id']}").json())["state"] not in ("done",
-                                                                                  "failed"):
-                pass
-            did = j["result"]["decoder"]
+            did = finished_job(c, job["id"])["result"]["decoder"]
             c.patch(f"/api/decoders/{did}/params/thumb_flex", json={"gain": {"pos": 1.5}})
             yield {"client": c, "running": running, "session": session, "sid": sid,
                    "did": did, "good": good, "data": data}
@@ -369,8 +379,66 @@ def test_bad_input(env, name, request_, status, words):
     assert snapshot(env) == before
 
 
-def test_enough_bad_inputs():
-    assert len(CASES) >= 25
+# What each case's detail starts with: the field it is about ("<field>: <problem>"), or the
+# resource that was not found ({did} and {sid}: the module's decoder and session).
+NAMED = {
+    "truncated file": "s.npz:", "not a zip": "s.npz:", "pickled object array": "channel_kinds:",
+    "missing key": "trial_bounds:", "unknown key": "extra:", "NaN feature": "features:",
+    "mismatched lengths": "kinematics:", "trial bounds out of range": "trial_bounds:",
+    "cue outside [-1, 1]": "kinematics:", "unknown DOF name in file": "dof_names:",
+    "zip bomb": "file:", "compressible huge array": "file:",
+    "path traversal name, bad type": "file:", "wrong content type": "content-type:",
+    "no file field": "file:", "2 GiB declared": "content-length:",
+    "streamed past the cap": "file:", "bad JSON": "body:", "unknown DOF": "dof:",
+    "threshold 1.0": "threshold.pos:", "gain -1": "gain.neg:",
+    "gain above 10": "dofs[2].gain.pos:", "NaN threshold": "threshold.pos:",
+    "unknown mode": "mode:", "unknown field": "treshold:",
+    "stale If-Match": "params of decoder '{did}':", "missing If-Match": "header If-Match:",
+    "garbage If-Match": "header If-Match:", "PUT missing a DOF": "dofs:",
+    "PUT repeats a DOF": "dofs[5].name:", "PUT threshold 1.0 in a DOF": "dofs[0].threshold.pos:",
+    "unknown session": "session 'ses-000000000000' not found",
+    "unknown decoder params": "decoder 'dec-x' not found",
+    "unknown job": "job 'job-nope' not found",
+    "train unknown session": "session 'ses-nope' not found",
+    "train with 0 channels": "channels:",
+    "revert to an unknown version": "params version '{did} v999' not found",
+    "apply an unknown job": "job 'job-nope' not found",
+    "evaluation params=bogus": "query params:",
+    "optimal before any optimisation": "decoder '{did}' has no finished optimisation",
+    "traces start after stop": "query start:", "traces unknown channel": "query channels:",
+    "traces channel in Arabic-Indic digits": "query channels:",
+    "audit since garbage": "query since:", "simulate unknown preset": "preset:",
+    "import a non-decoder": "decoder:", "import bad JSON": "body:",
+    "no token": "/api/sessions:", "wrong token": "/api/decoders:",
+    "bad actor header": "header X-Handtune-Actor:",
+    "bad source header": "header X-Handtune-Source:",
+    "revert to a version beyond SQLite": "version:",
+    "If-Match with a superscript digit": "header If-Match:",
+    "import with infinite channels": "decoder: channels:",
+    "import with rate 0": "decoder: rate_hz:",
+    "import with a huge trial index": "decoder: train_trials:",
+    "import with a huge channel index": "decoder: selected_channels:",
+    "import with repeated channels": "decoder: selected_channels:",
+    "import with negative lag": "decoder: lag_samples:",
+    "import with NaN timings": "decoder: timings_s:", "import nested too deeply": "body:",
+    "session meta with NaN": "meta:", "two file fields": "file:",
+    "JSON sent as text/plain": "content-type:", "frontier with repeated weights": "weights:",
+    "NaN top speed": "top_speed:",
+}
+# The error code of each status (docs/api.md, "Errors").
+CODES = {401: "unauthorized", 404: "not_found", 409: "conflict", 412: "precondition_failed",
+         413: "payload_too_large", 415: "unsupported_media_type", 422: "invalid",
+         428: "precondition_required"}
+
+
+@pytest.mark.parametrize("name, request_, status, words", CASES, ids=[c[0] for c in CASES])
+def test_each_answer_has_its_status_and_names_the_field_first(env, name, request_, status,
+                                                              words):
+    response = request_(env)
+    body = response.json()
+    assert (response.status_code, body["error"]) == (status, CODES[status]), body
+    named = NAMED[name].format(did=env["did"], sid=env["sid"])
+    assert body["detail"].startswith(named), f"expected {named!r} first: {body['detail']!r}"
 
 
 def test_path_traversal_name_is_only_a_label(env):

@@ -6,6 +6,8 @@ frontier) get invalid inputs only: their happy paths are in test_api.py."""
 
 from __future__ import annotations
 
+import time
+
 import httpx
 import pytest
 import schemathesis
@@ -37,10 +39,11 @@ CONFIG = schemathesis.Config.from_dict({
     "operations": [{"include-path": HEAVY, "include-method": "POST",
                     "generation": {"mode": "negative", "max-examples": 4}}],
 })
-# The live helper's routes (/api/live, /api/viewer) need the live services; they are tested
-# with those running, in tests/test_live_*.py.
+# The live helper's routes (/api/live, /api/viewer, /api/signals, /api/recordings) need the
+# live services; they are tested with those running, in tests/test_live_*.py and
+# tests/test_api_recordings.py.
 schema = schemathesis.openapi.from_dict(_openapi(), config=CONFIG).exclude(
-    path_regex=r"^/api/(live|viewer)")
+    path_regex=r"^/api/(live|viewer|signals|recordings)")
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +57,13 @@ def live_api(tmp_path_factory):
             with open(root / "s.npz", "rb") as f:
                 sid = c.post("/api/sessions", files={"file": ("s.npz", f)}).json()["id"]
             job = c.post(f"/api/sessions/{sid}/decoders", json={"channels": 8}).json()
+            deadline = time.monotonic() + 120
             while (j := c.get(f"/api/jobs/{job['id']}").json())["state"] not in ("done",
                                                                                   "failed"):
-                pass
+                if time.monotonic() > deadline:
+                    pytest.fail(f"training job still {j['state']} after 120 s: {j}")
+                time.sleep(0.05)
+            assert j["state"] == "done", j
         yield running, {"session_id": sid, "decoder_id": j["result"]["decoder"],
                         "dof": "thumb_flex"}
 

@@ -73,12 +73,9 @@ def test_sessions_upload_simulate_and_preview(dashboard, api):  # noqa: F811 - f
     dashboard.check_no_errors()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: frontend/js/limits.js guardField's blur handler puts the last valid value (4) back "
-    "into an invalid field before the form's submit handler reads it, so clicking Simulate "
-    "with 9 trials simulates 4 trials per movement without a word (Enter, which does not "
-    "blur, is refused as it should be); the same holds for every guarded field (Train, task)"))
 def test_clicking_simulate_refuses_an_invalid_trials_entry(dashboard, api):  # noqa: F811
+    # The click blurs the field, which puts the value in use back (issue 19 §2): the submit is
+    # then refused once, saying what was typed and what was put back.
     page = dashboard.page
     before = {s["id"] for s in api.get("/api/sessions").json()}
     max_trials = api.get("/api/limits").json()["simulate"]["trials"]["max"]

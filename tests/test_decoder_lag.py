@@ -20,7 +20,7 @@ from handtune.decoder.lag import (
     max_lag_samples,
 )
 from handtune.evaluate import optimize_decoder, split_trials
-from handtune.live import cross_lag, make_plan
+from handtune.live import cross_lag, make_plan, task
 from handtune.live.task import TaskConfig
 from handtune.simulate import MOVEMENTS_13, simulate_session
 
@@ -170,10 +170,8 @@ def test_constant_zero_and_short_signals():
 
 
 def test_max_lag_is_defined_once():
-    assert MAX_LAG_S == 1.0 and max_lag_samples(30.0) == 30
-    import handtune.live.task as task
-
-    assert task.MAX_LAG_S is MAX_LAG_S
+    assert MAX_LAG_S == 1.0 and max_lag_samples(30.0) == 30 and max_lag_samples(100.0) == 100
+    assert task.MAX_LAG_S is MAX_LAG_S  # the task imports it
 
 
 # -- the decoder's lag and the task's lag, against what they were ------------------------

@@ -29,11 +29,12 @@ def test_okf_cuts_unintended_movement(sessions, subject):
     assert result["okf"]["gains"][4] == [0.0, 0.0]
 
 
-def grid_beats_kf(scorer: TrialScorer) -> bool:
+def grid_point_beating_kf(scorer: TrialScorer):
     """An independent search for parameters better than the KF on both measures: per DOF a
     grid over (t+, g+, t-, g-) applied to the KF's state (gains as pure output scaling), the
     DOFs combined by minimising intended + λ · unintended for a range of λ — exact for that
-    separable problem — then each candidate checked with a real decode."""
+    separable problem — then each candidate checked with a real decode. Returns the first
+    candidate that beats the KF on both, as (thresholds, gains, scores), or None."""
     cued = scorer.decoder.cued_
     n_i = int(scorer.intended.sum())
     n_u = scorer.intended.size - n_i
@@ -67,22 +68,34 @@ def grid_beats_kf(scorer: TrialScorer) -> bool:
     for thresholds, gains in candidates.values():
         s = scorer.scores(scorer.output(thresholds, gains))
         if s.intended_rmse < kf.intended_rmse and s.unintended_rmse < kf.unintended_rmse:
-            return True
-    return False
+            return thresholds, gains, s
+    return None
 
 
-def test_a_frontier_point_beats_the_kf_where_a_grid_finds_one(sessions):
-    """On the first subject where the grid finds parameters better than the KF on both
-    measures, the frontier finds such a point too. On S1 the default weights straddle that
-    region (weight 1 is better on unintended only, 1.5 on intended only), so the frontier is
-    refined by bisecting the weights there."""
-    for subject in SUBJECTS:
-        session = sessions[subject]
-        train, test = split_trials(session)
-        scorer = TrialScorer(Decoder().fit(session, train), session, test)
-        if grid_beats_kf(scorer):
-            break
-    else:
-        pytest.skip("no subject where a grid search beats the KF on both measures")
+@pytest.mark.parametrize("subject", SUBJECTS)
+def test_a_frontier_point_beats_the_kf_where_a_grid_finds_one(sessions, subject):
+    """Where the grid finds parameters better than the KF on both measures, the frontier
+    reports such a point too; and every point's ``beats_kf`` is what a real decode of its
+    parameters says. On S1 the default weights straddle that region (weight 1 is better on
+    unintended only, 1.5 on intended only), so the frontier is refined by bisecting the
+    weights there."""
+    session = sessions[subject]
+    train, test = split_trials(session)
+    scorer = TrialScorer(Decoder().fit(session, train), session, test)
+    kf = scorer.scores(scorer.kf_output())
     points = frontier_points(scorer, weights=(1.0, 1.5, 2.0), refine=3)  # the default's middle
-    assert any(p.beats_kf for p in points), subject
+    for p in points:
+        s = scorer.scores(scorer.output(p.thresholds, p.gains))
+        assert (p.intended_rmse, p.unintended_rmse) == pytest.approx(
+            (s.intended_rmse, s.unintended_rmse)), p.intended_weight
+        assert p.beats_kf == (s.intended_rmse < kf.intended_rmse
+                              and s.unintended_rmse < kf.unintended_rmse), p.intended_weight
+    found = grid_point_beating_kf(scorer)
+    if found is not None:
+        grid = found[2]
+        assert any(p.beats_kf for p in points), (
+            f"{subject}: the grid beats the KF (intended {grid.intended_rmse:.4f} < "
+            f"{kf.intended_rmse:.4f}, unintended {grid.unintended_rmse:.4f} < "
+            f"{kf.unintended_rmse:.4f}) but no frontier point does: "
+            + ", ".join(f"w={p.intended_weight:.3g} ({p.intended_rmse:.4f}, "
+                        f"{p.unintended_rmse:.4f})" for p in points))

@@ -93,9 +93,11 @@ def test_neural_highpass_corner_and_passband():
 
 def test_filters_refuse_rates_below_their_nyquist():
     with pytest.raises(ValueError, match="rate_hz"):
-        emg_sos(500.0)
+        emg_sos(300.0)  # the 180 Hz notch needs a Nyquist frequency above it
     with pytest.raises(ValueError, match="rate_hz"):
         neural_sos(400.0)
+    # 500 Hz EMG (lsl-raw takes 500 Hz - 4 kHz): no 375 Hz low-pass above its Nyquist frequency
+    assert emg_sos(500.0).shape == (6, 6) and emg_sos(751.0).shape == (7, 6)
 
 
 # -- frame timing -------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from handtune.importers import (
     import_mat,
     import_ninapro,
 )
-from handtune.session import DOF_NAMES, SessionError
+from handtune.session import DOF_NAMES, Session, SessionError
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -171,7 +171,7 @@ def test_mat_problems_are_named(tmp_path):
     with pytest.raises(ImportFormatError, match="neither format-1 keys"):
         import_mat(tmp_path / "nothing.mat")
     (tmp_path / "junk.mat").write_bytes(b"definitely not MATLAB")
-    with pytest.raises(ImportFormatError, match="not a readable MATLAB file"):
+    with pytest.raises(ImportFormatError, match="junk.mat: not a MATLAB file"):
         import_mat(tmp_path / "junk.mat")
     with pytest.raises(ImportFormatError, match="no such file"):
         import_mat(tmp_path / "absent.mat")
@@ -344,3 +344,108 @@ def test_corrupt_v73_file_is_an_import_error(tmp_path):
     path.write_bytes(data[: len(data) // 3])  # the superblock stays, the rest is gone
     with pytest.raises(ImportFormatError, match="broken.mat: not a readable MATLAB"):
         import_mat(path)
+
+
+# -- what a file declares, before it is read (issue 14) ---------------------------------------
+def test_mat5_scan_reads_what_each_variable_holds(tmp_path):
+    from handtune import mat5
+
+    cell = np.empty((1, 3), dtype=object)
+    cell[0, :] = ["a", "bb", "emg3"]
+    for compressed in (False, True):
+        path = tmp_path / f"v{compressed}.mat"
+        scipy.io.savemat(path, {"channel_names": cell, "features": np.ones((10, 3)),
+                                "x": np.uint8([1, 2])}, do_compression=compressed)
+        names, found = mat5.scan(path)
+        assert names == ["channel_names", "features", "x"]
+        assert [(i.kind, i.dims) for i in found["channel_names"].items] == [
+            ("char", (1, 1)), ("char", (1, 2)), ("char", (1, 4))]
+        assert (found["features"].kind, found["features"].dims) == ("double", (10, 3))
+        assert found["features"].memory == 2 * 10 * 3 * 8  # the read buffer and the array
+        assert found["x"].memory == 2 + 2
+        _, only = mat5.scan(path, {"x"})
+        assert set(only) == {"x"}
+    scipy.io.savemat(tmp_path / "s.mat", {"s": {"a": 1}})
+    with pytest.raises(mat5.MatError, match="struct arrays are not supported"):
+        mat5.scan(tmp_path / "s.mat")
+    data = (tmp_path / "vFalse.mat").read_bytes()
+    (tmp_path / "cut.mat").write_bytes(data[: len(data) - 40])
+    with pytest.raises(mat5.MatError, match="incomplete file"):
+        mat5.scan(tmp_path / "cut.mat")
+
+
+def test_mat5_refuses_a_hidden_matrix_from_its_header(tmp_path):
+    """A cell array in a string key holding 400 MB of zeros (a few KB compressed): refused
+    from the entry's header, without decompressing it."""
+    import tracemalloc
+
+    session = make_session(n_trials=8)
+    variables = session_variables(session)
+    big = np.empty((1, 1), dtype=object)
+    big[0, 0] = np.zeros((50_000, 1000))
+    out = {k: v for k, v in variables.items() if k not in ("channel_kinds", "dof_names",
+                                                            "trial_movements")}
+    out.update(channel_kinds=np.asarray(variables["channel_kinds"], dtype=object),
+               dof_names=np.asarray(variables["dof_names"], dtype=object), channel_names=big)
+    scipy.io.savemat(tmp_path / "hide.mat", out, do_compression=True)
+    del big, out
+    tracemalloc.start()
+    with pytest.raises(ImportFormatError, match=r"channel_names: a cell entry is a double array "
+                                                r"of \(50000, 1000\)"):
+        import_file("mat", tmp_path / "hide.mat")
+    with pytest.raises(ImportFormatError):
+        import_file("ninapro", tmp_path / "hide.mat")  # NinaPro reads none of its variables
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 20 * 1024**2, peak  # not the 400 MB
+
+
+def test_v73_raw_signal_never_written_is_refused(tmp_path):
+    path = tmp_path / "never.mat"
+    write_v73(path, {k: v for k, v in raw_variables().items() if k != "emg"})
+    with h5py.File(path, "a") as f:
+        f.create_dataset("emg", shape=(4, 10_000_000), dtype="f8", chunks=(4, 10_000))
+    with pytest.raises(ImportFormatError, match=r"emg: declares \(10000000, 4\) \(320000000 "
+                                                r"bytes\) but the file stores none of it"):
+        import_mat(path)
+
+
+def test_the_raw_plan_bounds_what_an_import_allocates(tmp_path):
+    """The plan is an upper bound of the real peak (numpy's allocations, as tracemalloc sees
+    them) and not a wild one: a budget at the measured peak is refused, three times it is not."""
+    import tracemalloc
+
+    from handtune.session import TooLarge
+    from handtune.simulate import save_raw, simulate_raw
+
+    path = tmp_path / "raw.npz"
+    save_raw(path, simulate_raw("amputee-emg", seed=0, trials=1, hold_s=2.0))
+    tracemalloc.start()
+    raw_to_session(path, memory_bytes=None)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    with pytest.raises(TooLarge, match="memory budget"):
+        raw_to_session(path, memory_bytes=peak)
+    assert raw_to_session(path, memory_bytes=3 * peak).n_channels == 720
+
+
+def test_compact_saving_keeps_the_session(tmp_path):
+    from handtune.session import compact_dtype, load_session
+    from handtune.store.arrays import map_member
+
+    base = make_session(n_trials=8, n_channels=4)
+    cases = [(np.round(base.features * 100), np.uint8), (np.round(base.features * 1000),
+                                                         np.uint16),
+             (np.round(base.features * 1000) - 5000, np.int16),
+             (base.features.astype(np.float32).astype(np.float64), np.float32),
+             (base.features, np.float64)]
+    for features, dtype in cases:
+        session = Session(**{**{k: getattr(base, k) for k in (
+            "kinematics", "rate_hz", "trial_bounds", "channel_kinds", "dof_names")},
+            "features": features})
+        assert compact_dtype(session.features) == np.dtype(dtype)
+        session.save(tmp_path / "c.npz", compact=True)
+        assert map_member(tmp_path / "c.npz", "features").dtype == np.dtype(dtype)
+        again = load_session(tmp_path / "c.npz")
+        np.testing.assert_array_equal(again.features, session.features)
+        assert again.fingerprint() == session.fingerprint()

@@ -35,7 +35,7 @@ def _train(client: httpx.Client) -> tuple[str, str]:
     job = client.post(f"/api/sessions/{session}/decoders", json={}).json()["id"]
     deadline = time.monotonic() + 60
     while (state := client.get(f"/api/jobs/{job}").json())["state"] not in ("done", "failed"):
-        assert time.monotonic() < deadline
+        assert time.monotonic() < deadline, f"training job still {state['state']} after 60 s"
         time.sleep(0.05)
     assert state["state"] == "done", state
     return session, state["result"]["decoder"]
@@ -179,7 +179,7 @@ def test_hand_matching_task_in_virtual_time(server):
     assert client.post("/api/live/task", json=body).status_code == 409  # one at a time
     deadline = time.monotonic() + 60
     while task["state"] == "running":
-        assert time.monotonic() < deadline
+        assert time.monotonic() < deadline, f"task {task['id']} still running after 60 s"
         assert task["config"]["conditions"] == ["current", "kf"]  # blinded: not the order
         time.sleep(0.1)
         task = client.get(f"/api/live/task/{task['id']}").json()
@@ -242,7 +242,10 @@ def test_viewer_runs_on_its_port_and_refuses_a_taken_one(tmp_path):
     with serve_in_thread(_settings(tmp_path / "b", viser_port=free)) as running, httpx.Client(
         base_url=running.url, headers=running.headers
     ) as client:
-        assert client.get("/api/viewer").json() == {"url": f"http://127.0.0.1:{free}/"}
+        # Served through the app's own origin behind the sign-in; viser on loopback (issue 15).
+        assert client.get("/api/viewer").json() == {"url": f"{running.url}/viewer/"}
+        assert client.get("/viewer/").status_code == 200
+        assert httpx.get(f"{running.url}/viewer/", timeout=10).status_code == 401
         assert httpx.get(f"http://127.0.0.1:{free}/", timeout=10).status_code == 200
 
 

@@ -71,30 +71,47 @@ def test_task_reference_conditions_ignore_the_clinicians_modes():
         assert info.value.status == 422 and "conditions" in str(info.value)
 
 
+class _Service:
+    """A loop runner that records the snapshots it is given (top speed 1.5)."""
+
+    top_speed = 1.5
+    running_decoder = "d"
+
+    def __init__(self):
+        self.swaps = []
+
+    def params_changed(self, decoder_id, params):
+        self.swaps.append((decoder_id, params))
+        return True
+
+    def in_use(self):
+        return "d", "s-replayed"
+
+    def shutdown(self):
+        pass
+
+
 def test_a_committed_change_reaches_the_running_loop_and_only_while_subscribed():
     decoder, _ = tiny_decoder()
     store = _Store(decoder)
-    bridge = LiveBridge(LiveService(), store)
+    service = _Service()
+    bridge = LiveBridge(service, store)
     bridge.start()
     assert store.param_listeners == [bridge._params_changed]
     name = decoder.dof_names_[0]
-    # The service's running loop (top speed 1.5) and its swap, observed.
-    swaps = []
-
-    class _Loop:
-        params = LiveParams.from_params(store.params("d"), top_speed=1.5)
-
-    service = bridge.service
-    service.running_loop = lambda: _Loop  # type: ignore[method-assign]
-    service.params_changed = lambda d, p: swaps.append((d, p)) or True  # type: ignore
     store.commit("d", name, {"threshold": {"pos": 0.33}})
-    (decoder_id, snapshot), = swaps
+    (decoder_id, snapshot), = service.swaps
     assert decoder_id == "d" and snapshot.version == 2 and snapshot.top_speed == 1.5
     assert snapshot.thresholds[0, 0] == pytest.approx(0.33)
+    # What drives the hand cannot be deleted: the store's busy check names it.
+    (check,) = store.busy_checks
+    assert "drives the hand" in check(["s-other", "d"])
+    assert "replays session s-replayed" in check(["s-replayed"])
+    assert check(["s-other", "d-other"]) is None
     bridge.stop()
-    assert store.param_listeners == []
+    assert store.param_listeners == [] and store.busy_checks == []
     store.commit("d", name, {"threshold": {"pos": 0.34}})
-    assert len(swaps) == 1
+    assert len(service.swaps) == 1
 
 
 def test_sources_are_refused_with_the_field_that_is_wrong():
@@ -108,5 +125,5 @@ def test_sources_are_refused_with_the_field_that_is_wrong():
         ({"kind": "serial"}, 422, "source.kind"),
     ):
         with pytest.raises(Refused) as info:
-            bridge.build_source(spec, "d", decoder)
+            bridge.resolve_source(spec, "d", decoder)
         assert info.value.status == status and words in str(info.value), spec

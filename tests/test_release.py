@@ -72,7 +72,11 @@ def test_docker_image_runs_the_serve_entry_point_with_a_health_check():
         "0.0.0.0", 8000, 8080, "/data", True
     )
     assert "/api/health" in dockerfile and re.search(r"^USER (?!root)\w+", dockerfile, re.MULTILINE)
-    assert 'VOLUME ["/data"]' in dockerfile and "EXPOSE 8000 8080" in dockerfile
+    # One port: the 3D hand is proxied under /viewer/ behind the sign-in (issue 15).
+    assert 'VOLUME ["/data"]' in dockerfile and re.search(r"^EXPOSE 8000$", dockerfile, re.M)
+    compose = (ROOT / "docker" / "compose.yaml").read_text()
+    assert re.findall(r'^\s+- "([^"]+)"', compose, re.M)[:1] == ["127.0.0.1:8000:8000"]
+    assert "8080" not in re.search(r"ports:\n((?:\s+- .*\n)+)", compose).group(1)
     # A non-editable install finds the dashboard only through HANDTUNE_FRONTEND_DIR.
     frontend = re.search(r"HANDTUNE_FRONTEND_DIR=(\S+)", dockerfile).group(1)
     assert re.search(r"^COPY frontend \./frontend$", dockerfile, re.MULTILINE) and frontend == "/app/frontend"

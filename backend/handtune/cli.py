@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
+from .cli_users import UsersError
+from .errors import Refused
 from .session import SessionError, load_session
 
 
@@ -91,7 +94,8 @@ def _simulate_cohort(args: argparse.Namespace) -> None:
 
 def _cmd_study(args: argparse.Namespace) -> None:
     from .evaluate.report import ProgressBar, write_report
-    from .evaluate.study import StudyError, run_study, summarize_study
+    from .evaluate.study import StudyError, run_study
+    from .evaluate.summary import summarize_study
 
     directory = Path(args.directory)
     if not directory.is_dir():
@@ -151,11 +155,59 @@ def _number(value: float | None, digits: int = 4) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
-def _parameter_table(dof_names: list[str], thresholds: list, gains: list) -> list[str]:
-    lines = [f"  {'DOF':<12} {'t+':>6} {'t-':>6} {'g+':>6} {'g-':>6}"]
-    for name, (tp, tn), (gp, gn) in zip(dof_names, thresholds, gains):
-        lines.append(f"  {name:<12} {tp:6.3f} {tn:6.3f} {gp:6.3f} {gn:6.3f}")
+def _parameter_table(dof_names: list[str], thresholds: list, gains: list,
+                     stages: dict | None = None) -> list[str]:
+    stages = stages or {}
+    latch, competition = stages.get("latch"), stages.get("competition")
+    head = f"  {'DOF':<12} {'t+':>6} {'t-':>6} {'g+':>6} {'g-':>6}"
+    head += f" {'latch C':>8}" * (latch is not None) + f" {'compete':>8}" * (competition is not None)
+    lines = [head]
+    for i, (name, (tp, tn), (gp, gn)) in enumerate(zip(dof_names, thresholds, gains)):
+        line = f"  {name:<12} {tp:6.3f} {tn:6.3f} {gp:6.3f} {gn:6.3f}"
+        if latch is not None:
+            line += f" {'off' if latch[i] is None else f'{latch[i]:.3g}':>8}"
+        if competition is not None:
+            line += f" {competition[i]:8.3f}"
+        lines.append(line)
     return lines
+
+
+def _constraint_text(constraint: dict | None) -> str:
+    if not constraint:
+        return ""
+    text = (f"; constraint intended <= KF x {1 + constraint['max_intended_increase']:g}: "
+            f"{'met' if constraint['met'] else 'NOT met'} on the tuning trials "
+            f"({constraint['intended_change']:+.1%})")
+    if "met_on_scored" in constraint and constraint["intended_change_on_scored"] is not None:
+        text += (f", {'met' if constraint['met_on_scored'] else 'not met'} on the scored "
+                 f"trials ({constraint['intended_change_on_scored']:+.1%})")
+    return text
+
+
+# handtune.evaluate.optimize's OBJECTIVES, DEFAULT_OBJECTIVE and STAGES (a test keeps them
+# equal), here so that building the parser (``handtune --help``) imports no numeric module.
+OBJECTIVES = ("pooled", "per-dof")
+DEFAULT_OBJECTIVE = "pooled"
+STAGES = ("latch", "competition")
+
+
+def _stage_names(text: str) -> tuple[str, ...]:
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    unknown = [n for n in names if n not in STAGES]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown stage(s) {unknown}; expected names from "
+                                         f"{','.join(STAGES)}")
+    return names
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
 
 
 def _score_table(rows: list[tuple[str, dict]]) -> list[str]:
@@ -179,6 +231,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         protocol=args.protocol,
         intended_weight=args.intended_weight,
         uniform=args.uniform,
+        objective=args.objective,
+        stages=args.stages,
+        max_intended_increase=args.max_intended_increase,
     )
     if args.json:
         print(json.dumps(result, allow_nan=False))
@@ -194,14 +249,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         f"{result['intended_weight']:g}"
     )
     print("\n".join(_score_table([(k.upper(), result[k]) for k in ("kf", "mkf", "okf")])))
+    okf = result["okf"]
+    print(f"objective {okf['objective_kind']}, intended weight {okf['intended_weight']:.3g}"
+          + _constraint_text(okf["constraint"]))
     print("OKF parameters:")
-    print(
-        "\n".join(
-            _parameter_table(
-                result["dof_names"], result["okf"]["thresholds"], result["okf"]["gains"]
-            )
-        )
-    )
+    print("\n".join(_parameter_table(result["dof_names"], okf["thresholds"], okf["gains"],
+                                     okf["stages"])))
     timing = result["timing_s"]
     print(f"timing: train {timing['train']:.2f} s, optimise {timing['optimize']:.2f} s")
 
@@ -235,19 +288,26 @@ def _cmd_optimize(args: argparse.Namespace) -> None:
         trials,
         mode="uniform" if args.uniform else "per_dof",
         intended_weight=args.intended_weight,
+        objective=args.objective,
+        stages=args.stages,
+        max_intended_increase=args.max_intended_increase,
     )
     decoder.set_parameters(result.thresholds, result.gains)
+    if result.stages is not None:
+        decoder.set_stages(result.stages)
     _write_atomically(path, decoder.to_json())
     print(
-        f"optimised ({result.mode}, intended weight {result.intended_weight:g}) on "
-        f"{len(trials)} trials in {result.timing_s:.2f} s: intended RMSE "
-        f"{_number(result.intended_rmse)}, unintended RMSE {_number(result.unintended_rmse)}, "
-        f"hold {result.hold_s:.2f} s"
+        f"optimised ({result.mode}, {result.objective_kind} objective, intended weight "
+        f"{result.intended_weight:.3g}) on {len(trials)} trials in {result.timing_s:.2f} s: "
+        f"intended RMSE {_number(result.intended_rmse)}, unintended RMSE "
+        f"{_number(result.unintended_rmse)}, hold {result.hold_s:.2f} s"
+        + _constraint_text(result.constraint)
     )
     print(
         "\n".join(
             _parameter_table(
-                list(decoder.dof_names_), result.thresholds.tolist(), result.gains.tolist()
+                list(decoder.dof_names_), result.thresholds.tolist(), result.gains.tolist(),
+                result.stages,
             )
         )
     )
@@ -272,7 +332,8 @@ def _cmd_frontier(args: argparse.Namespace) -> None:
     decoder, train, test = fit_on_split(session, channels=args.channels, seed=args.seed)
     train_s = time.perf_counter() - started
     result = frontier(
-        decoder, session, test, weights=args.weights or DEFAULT_WEIGHTS, refine=args.refine
+        decoder, session, test, weights=args.weights or DEFAULT_WEIGHTS, refine=args.refine,
+        objective=args.objective, stages=args.stages,
     )
     result = {
         **result,
@@ -285,7 +346,9 @@ def _cmd_frontier(args: argparse.Namespace) -> None:
         print(json.dumps(result, allow_nan=False))
         return
     kf = result["kf"]
-    print(f"{Path(args.session).name}: frontier on {len(test)} test trials (seed {args.seed})")
+    print(f"{Path(args.session).name}: frontier on {len(test)} test trials (seed {args.seed}, "
+          f"{result['objective_kind']} objective"
+          + (f", stages {'+'.join(result['stages'])}" if result["stages"] else "") + ")")
     print(
         f"  {'weight':>6} {'intended':>9} {'Δ vs KF':>8} {'unintended':>11} {'Δ vs KF':>8} "
         f"{'hold (s)':>9}  beats KF  dominated"
@@ -315,18 +378,154 @@ def _cmd_serve(args: argparse.Namespace) -> None:
     from .api.server import page_url, redact_access_log
 
     data_dir = Path(args.data_dir)
+    # A taken port is said before anything is printed or written, in one line with the option.
+    from .api.server import port_problem
+
+    problem = port_problem(args.host, args.port, "--port") or (
+        port_problem(args.host, args.viser_port, "--viser-port") if args.viser_port else None)
+    if problem:
+        raise CommandError(problem)
+    if args.audit_key:  # every store this process opens (the first start's too) uses it
+        from .store.seals import KEY_ENV
+
+        os.environ[KEY_ENV] = str(Path(args.audit_key).resolve())
+    token = _first_start(data_dir, load_or_create_token(data_dir))
     settings = Settings(
         data_dir=data_dir, host=args.host, port=args.port, viser_port=args.viser_port,
-        demo=args.demo, token=load_or_create_token(data_dir),
+        demo=args.demo, token=token,
+        audit_key_file=Path(args.audit_key) if args.audit_key else None,
     )
     app = create_app(settings)
     print(f"handtune {settings.data_dir.resolve()}: open the dashboard at\n\n    "
-          f"{page_url(settings)}\n\n(the token is kept in {data_dir / 'token'})", flush=True)
+          f"{page_url(settings)}\n\n(it signs you in as admin; the token is kept in "
+          f"{data_dir / 'token'}; accounts: `handtune users --help`)", flush=True)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"warning: listening on {args.host}: anyone who can reach it needs only the token",
-              file=sys.stderr)
+        print(f"warning: listening on {args.host}: put TLS in front of it (docs/security.md); "
+              "the printed address signs anyone in as admin", file=sys.stderr)
     redact_access_log()
     uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+
+
+def _first_start(data_dir: Path, token: str) -> str:
+    """The first admin and its printed token (handtune.api.firststart), before printing."""
+    from .api.firststart import ensure_admin
+    from .store.audit import AuditLog
+    from .store.db import Database
+    from .store.users import UserRepository
+
+    db = Database(data_dir)
+    try:
+        return ensure_admin(UserRepository(db, AuditLog(db)), token, data_dir)
+    finally:
+        db.close()
+
+
+def _audit_store(args: argparse.Namespace):
+    """The audit trail of ``--data-dir`` (with ``--audit-key``), without the rest of a store:
+    nothing is swept or marked, a running server is not disturbed."""
+    from .store.audit import AuditLog
+    from .store.db import Database
+    from .store.seals import Seals
+
+    data_dir = Path(args.data_dir)
+    if not (data_dir / "handtune.db").is_file():
+        raise CommandError(f"{data_dir}: no handtune store here (no handtune.db)")
+    db = Database(data_dir)
+    try:
+        return db, AuditLog(db, Seals(db, args.audit_key))
+    except RuntimeError as exc:  # an unreadable key file
+        db.close()
+        raise CommandError(str(exc)) from None
+
+
+def _cmd_audit_verify(args: argparse.Namespace) -> int:
+    db, audit = _audit_store(args)
+    try:
+        state = audit.check()
+        kept = None
+        if args.head:
+            text = Path(args.head).read_text() if Path(args.head).is_file() else args.head
+            try:
+                kept = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise CommandError(f"--head: not the JSON of `handtune audit head`: {exc}") from None
+            if not isinstance(kept, dict) or "seq" not in kept or "mac" not in kept:
+                raise CommandError("--head: expected the JSON of `handtune audit head`")
+        if args.json:
+            out = dict(state)
+            if kept is not None:
+                out["head_kept"] = audit.seals.contains(kept)
+            print(json.dumps(out, indent=2))
+        else:
+            print(f"{db.data_dir}: {state['seals']} seals, {state['audit_rows']} audit rows, "
+                  f"{state['versions']} parameter versions, {state['decoders']} decoders; "
+                  f"key {state['key']['file']} (id {state['key']['id']})")
+            for problem in state["problems"]:
+                print(f"  problem: {problem['what']}  [{problem['key']}]")
+            if state["acknowledged"]:
+                print(f"  {state['acknowledged']} problem(s) acknowledged earlier")
+            if kept is not None:
+                print(f"  exported head seal {kept.get('seq')}: "
+                      + ("still in the chain" if audit.seals.contains(kept) else
+                         "NOT in the chain (it was cut off or rewritten)"))
+            print("verified" if state["ok"] else "FAILED: parameter changes are locked until "
+                  "an admin acknowledges (POST /api/audit/acknowledge)")
+        ok = state["ok"] and (kept is None or audit.seals.contains(kept))
+        return 0 if ok else 1
+    finally:
+        db.close()
+
+
+def _cmd_audit_head(args: argparse.Namespace) -> int:
+    db, audit = _audit_store(args)
+    try:
+        text = json.dumps(audit.seals.head(), indent=2)
+    finally:
+        db.close()
+    if args.output:
+        from .files import write_atomic
+
+        write_atomic(Path(args.output), lambda f: f.write((text + "\n").encode()))
+        print(f"wrote {args.output}")
+    else:
+        print(text)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> None:
+    """Simulate a participant into the store and train a decoder there (the server's own
+    services), so both appear in the dashboard of ``handtune serve --data-dir`` the same."""
+    from . import services
+    from .evaluate import evaluate_decoder
+    from .simulate import simulate_session
+    from .store import Store, session_summary
+
+    started = time.perf_counter()
+    session = simulate_session(preset=args.preset, seed=args.seed, trials=args.trials,
+                               hold_s=args.hold)
+    if args.participant:
+        session.meta["participant"] = args.participant
+    # Trained before anything is stored: a session that cannot train leaves the store alone.
+    trained = services.train(session, channels=args.channels, seed=0, protocol="paper")
+    store = Store(args.data_dir)
+    try:
+        tmp = store.tmp_path(".npz")
+        session.save(tmp)
+        row = store.add_session(tmp, session_summary(session), original_name=None,
+                                source="demo", session=session)
+        decoder = services.store_trained(store, trained, session_id=row["id"], actor="demo",
+                                         source="cli")
+        model = store.decoder_model(decoder["id"])
+    finally:
+        store.close()
+    scores = evaluate_decoder(model, session, traces=False)
+    print(f"stored session {row['id']} ({row.get('participant') or args.preset}, "
+          f"{row['n_trials']} trials) and decoder {decoder['id']} (lag {decoder['lag_samples']} "
+          f"samples, {decoder['channels']} channels) in {Path(args.data_dir)} "
+          f"in {time.perf_counter() - started:.1f} s")
+    print(f"test trials ({len(scores['trials'])}):")
+    print("\n".join(_score_table([("plain KF", scores["kf"]), ("default MKF", scores["mkf"])])))
+    print(f"open it: handtune serve --data-dir {args.data_dir} (Sessions and Tune show both)")
 
 
 def _cmd_features(args: argparse.Namespace) -> None:
@@ -359,6 +558,20 @@ def _cmd_import(args: argparse.Namespace) -> None:
         f"wrote {args.output}: {session.n_samples} samples, {session.n_channels} channels, "
         f"{session.n_trials} trials, DOFs {', '.join(session.dof_names)}"
     )
+
+
+def _tuning_options(p: argparse.ArgumentParser, constraint: bool = True) -> None:
+    p.add_argument("--objective", choices=OBJECTIVES, default=DEFAULT_OBJECTIVE,
+                   help="pooled: w_i x intended + w_u x unintended RMSE over all (trial, DOF) "
+                        "pairs; per-dof: the mean over DOFs of each DOF's intended and "
+                        f"unintended means (default {DEFAULT_OBJECTIVE})")
+    p.add_argument("--stages", type=_stage_names, default=(), metavar="S1,S2",
+                   help=f"output stages to tune per DOF: {','.join(STAGES)} (default none)")
+    if constraint:
+        p.add_argument("--max-intended-increase", type=_fraction, default=None, metavar="X",
+                       help="search the intended weight for the largest unintended cut whose "
+                            "intended RMSE stays within (1 + X) x the KF's on the tuning "
+                            "trials (e.g. 0.05)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -415,6 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=["paper", "nested"], default="paper")
     p.add_argument("--intended-weight", type=float, default=1.0, metavar="W")
     p.add_argument("--uniform", action="store_true", help="one threshold for all DOFs")
+    _tuning_options(p)
     p.set_defaults(func=_cmd_evaluate)
 
     p = commands.add_parser("optimize", help="optimise a decoder file's thresholds and gains")
@@ -428,6 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="split seed, used only when the decoder trained on every trial",
     )
     p.add_argument("--intended-weight", type=float, default=1.0, metavar="W")
+    _tuning_options(p)
     p.set_defaults(func=_cmd_optimize)
 
     p = commands.add_parser("frontier", help="the intended / unintended trade-off of a session")
@@ -449,6 +664,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="up to N extra weights bisecting towards a point that beats the KF",
     )
+    _tuning_options(p, constraint=False)
     p.set_defaults(func=_cmd_frontier)
 
     p = commands.add_parser("serve", help="run the dashboard server (REST API and page)")
@@ -459,7 +675,41 @@ def build_parser() -> argparse.ArgumentParser:
                    help="database, token, sessions and decoders (default: sessions/)")
     p.add_argument("--demo", action="store_true",
                    help="on a first start, simulate a participant and train a decoder")
+    p.add_argument("--audit-key", default=None, metavar="FILE",
+                   help="the audit trail's key file (default: $HANDTUNE_AUDIT_KEY_FILE or "
+                        "DIR/audit.key, made on first start)")
     p.set_defaults(func=_cmd_serve)
+
+    p = commands.add_parser("audit", help="verify the audit trail, export its head")
+    audit = p.add_subparsers(dest="audit_command", required=True, metavar="ACTION")
+    for name, func, text in (
+            ("verify", _cmd_audit_verify, "verify the trail (exit status 1 when it fails)"),
+            ("head", _cmd_audit_head, "print the chain's head, to keep outside the server")):
+        q = audit.add_parser(name, help=text)
+        q.add_argument("--data-dir", default="sessions", metavar="DIR",
+                       help="the server's data directory (default: sessions/)")
+        q.add_argument("--audit-key", default=None, metavar="FILE",
+                       help="the key file (default: $HANDTUNE_AUDIT_KEY_FILE or DIR/audit.key)")
+        if name == "verify":
+            q.add_argument("--head", default=None, metavar="FILE|JSON",
+                           help="an exported head: check that it is still in the chain")
+            q.add_argument("--json", action="store_true", help="print the full report")
+        else:
+            q.add_argument("-o", "--output", default=None, metavar="FILE")
+        q.set_defaults(func=func)
+
+    p = commands.add_parser("demo", help="simulate a participant and train a decoder into "
+                                         "the dashboard's store")
+    p.add_argument("--data-dir", default="sessions", metavar="DIR",
+                   help="the store `handtune serve` uses (default: sessions/)")
+    p.add_argument("--preset", default="amputee-emg",
+                   choices=["amputee-emg", "amputee-neural", "intact-semg"])
+    p.add_argument("--seed", type=int, default=0, help="which simulated participant")
+    p.add_argument("--trials", type=int, default=4, help="trials per movement")
+    p.add_argument("--hold", type=float, default=5.0, help="hold time of each cue (s)")
+    p.add_argument("--channels", type=int, default=48)
+    p.add_argument("--participant", default=None, help="a name for the session")
+    p.set_defaults(func=_cmd_demo)
 
     p = commands.add_parser("features", help="raw EMG / neural recording -> format-1 session")
     p.add_argument("raw", metavar="RAW.npz")
@@ -472,6 +722,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="SESSION.npz")
     p.set_defaults(func=_cmd_import)
 
+    from .cli_users import add_parser as add_users
+
+    add_users(commands)
     return parser
 
 
@@ -479,11 +732,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        args.func(args)
-    except (SessionError, CommandError, ValueError, OSError) as exc:  # OSError: files
+        status = args.func(args)
+    except (SessionError, CommandError, UsersError, Refused, ValueError,
+            OSError) as exc:  # OSError: files
         print(f"handtune: error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    return status if isinstance(status, int) else 0
 
 
 if __name__ == "__main__":

@@ -29,16 +29,23 @@ import numpy as np
 import scipy.io
 import scipy.signal
 
+from handtune import mat5
 from handtune.features import emg_feature_names, emg_features, raw_to_session
 from handtune.features.framing import FRAME_RATE_HZ, FrameSchedule
-from handtune.features.raw import RAW_KEYS
+from handtune.features.raw import RAW_KEYS, RawFormatError
 from handtune.session import (
     DEFAULT_MAX_BYTES,
+    DEFAULT_MEMORY_BYTES,
     DOF_NAMES,
+    MAX_NAME_CHARS,
     OPTIONAL_KEYS,
+    PY_STR_BYTES,
     REQUIRED_KEYS,
+    MemoryPlan,
     Session,
     SessionError,
+    TooLarge,
+    plan_format1,
 )
 
 FORMATS = ("mat", "ninapro", "raw")
@@ -100,15 +107,19 @@ class ImportFormatError(SessionError):
 
 
 def import_file(
-    format: str, path: str | os.PathLike[str], progress: Progress | None = None
+    format: str, path: str | os.PathLike[str], progress: Progress | None = None, *,
+    memory_bytes: int | None = DEFAULT_MEMORY_BYTES, stream_bytes: int | None = None,
 ) -> Session:
-    """Import ``path`` as ``format`` (one of :data:`FORMATS`)."""
+    """Import ``path`` as ``format`` (one of :data:`FORMATS`). ``memory_bytes`` bounds what the
+    import allocates, ``stream_bytes`` the raw signal streamed through the filters
+    (docs/formats.md, "Memory budget"): beyond them :class:`~handtune.session.TooLarge`."""
+    limits = {"memory_bytes": memory_bytes, "stream_bytes": stream_bytes}
     if format == "raw":
-        return raw_to_session(path, progress)
+        return raw_to_session(path, progress, **limits)
     if format == "mat":
-        return import_mat(path, progress)
+        return import_mat(path, progress, **limits)
     if format == "ninapro":
-        session = import_ninapro(path)
+        session = import_ninapro(path, memory_bytes=memory_bytes)
         if progress is not None:
             progress(1.0)
         return session
@@ -116,15 +127,45 @@ def import_file(
 
 
 # -- MATLAB ---------------------------------------------------------------------------------
-def import_mat(path: str | os.PathLike[str], progress: Progress | None = None) -> Session:
-    """A MATLAB ``.mat`` (v5 or v7.3) with format-1 or raw-format keys -> Session."""
+FORMAT1_KEYS = frozenset(REQUIRED_KEYS + OPTIONAL_KEYS)
+
+
+def _mat_keys(path: Path, names: list[str]) -> set[str]:
+    """The variables :func:`import_mat` reads: refuses unknown names before reading any."""
+    keys = set(names)
+    if "features" in keys:
+        unknown = sorted(keys - FORMAT1_KEYS)
+        if unknown:
+            raise ImportFormatError(f"{path.name}: {unknown[0]}: unknown key for format 1")
+    elif keys & set(RAW_KEYS):
+        unknown = sorted(keys - set(RAW_KEYS))
+        if unknown:
+            raise RawFormatError(
+                f"{unknown[0]}: unknown key (expected some of {', '.join(RAW_KEYS)})")
+    else:
+        raise ImportFormatError(
+            f"{path.name}: neither format-1 keys (features, ...) nor raw keys (emg, neural, ...)"
+        )
+    return keys
+
+
+def import_mat(path: str | os.PathLike[str], progress: Progress | None = None, *,
+               memory_bytes: int | None = DEFAULT_MEMORY_BYTES,
+               stream_bytes: int | None = None) -> Session:
+    """A MATLAB ``.mat`` (v5 or v7.3) with format-1 or raw-format keys -> Session.
+
+    What the file declares is checked against ``memory_bytes`` before anything is read
+    (docs/formats.md, "Memory budget"); raw signals against ``stream_bytes``."""
     path = Path(path)
-    with _mat_variables(path) as variables:
+    with _mat_variables(path, lambda names: _mat_keys(path, names), memory_bytes) as (
+            variables, plan):
+        if "features" in variables:
+            shapes = {key: _eventual(value) for key, value in variables.items()}
+            for key, n, what in plan_format1(shapes, None, read=False, c_order=True).items:
+                plan.add(key, n, what)
+            plan.check()
         values = {key: _normalise(path, key, value) for key, value in variables.items()}
         if "features" in values:
-            unknown = sorted(set(values) - set(REQUIRED_KEYS + OPTIONAL_KEYS))
-            if unknown:
-                raise ImportFormatError(f"{path.name}: {unknown[0]}: unknown key for format 1")
             values.pop("format", None)
             if "meta" in values:
                 values["meta"] = _json_object(path, values["meta"])
@@ -137,20 +178,45 @@ def import_mat(path: str | os.PathLike[str], progress: Progress | None = None) -
             if progress is not None:
                 progress(1.0)
             return session
-        if set(values) & set(RAW_KEYS):
-            return raw_to_session(values, progress)
-        raise ImportFormatError(
-            f"{path.name}: neither format-1 keys (features, ...) nor raw keys (emg, neural, ...)"
-        )
+        left = None if memory_bytes is None else max(memory_bytes - plan.total, 0)
+        return raw_to_session(values, progress, memory_bytes=left, stream_bytes=stream_bytes)
+
+
+def _eventual(value: Any) -> tuple[tuple[int, ...], np.dtype]:
+    """The (shape, dtype) a MATLAB variable becomes once normalised (a cell of strings: a
+    string array), without reading it."""
+    if isinstance(value, np.ndarray) and value.dtype.hasobject:
+        longest = max((len(_cell_text(item)) for item in value.ravel()), default=1)
+        return (value.size,), np.dtype(f"<U{max(longest, 1)}")
+    return tuple(int(n) for n in np.shape(value)), np.dtype(value.dtype)
+
+
+def _cell_text(item: Any) -> str:
+    item = np.asarray(item)
+    return str(item.ravel()[0]) if item.size and item.dtype.kind == "U" else ""
+
+
+_STRING_LIKE = _STRING_KEYS | {"meta"}
 
 
 @contextmanager
-def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
-    """The file's variables; v7.3 matrices as lazy row-sliceable views (file open meanwhile)."""
+def _mat_variables(
+    path: Path, keys: Callable[[list[str]], set[str]], memory_bytes: int | None,
+) -> Iterator[tuple[dict[str, Any], MemoryPlan]]:
+    """The variables ``keys(names)`` picks from the file's variable names (it may refuse
+    names), with the :class:`~handtune.session.MemoryPlan` of reading them, checked: v5
+    variables are read whole by ``scipy.io.loadmat``, and what each allocates (a cell's
+    entries, char data as 4-byte characters, a compressed variable expanded) is found from
+    the file's tags first (:mod:`handtune.mat5`); v7.3 matrices are lazy, row-sliceable views
+    (the file stays open meanwhile) and everything but the raw signals is read whole, as the
+    HDF5 datasets declare."""
     if not path.is_file():
         raise ImportFormatError(f"{path.name}: no such file")
+    if path.stat().st_size == 0:
+        raise ImportFormatError(f"{path.name}: empty file (0 bytes)")
     import h5py  # only for v7.3 files; the numeric core never needs it
 
+    plan = MemoryPlan(memory_bytes, path.name)
     if h5py.is_hdf5(path):
         try:
             f = h5py.File(path, "r")
@@ -168,24 +234,120 @@ def _mat_variables(path: Path) -> Iterator[dict[str, Any]]:
                     f"{path.name}: variables other than raw signals declare {declared} bytes, "
                     f"more than the {MAX_MAT_BYTES} allowed"
                 )
-            yield {
-                name: _h5_value(f, f[name], name)
-                for name in f
-                if not name.startswith("#")  # '#refs#', '#subsystem#': MATLAB internals
-            }
+            names = [name for name in f if not name.startswith("#")]  # '#refs#': internals
+            wanted = keys(names)
+            for name in names:
+                if name in wanted:
+                    _h5_plan(path, f, name, plan)
+            plan.check()
+            yield {name: _h5_value(f, f[name], name) for name in names if name in wanted}, plan
         return
     try:
-        # Declared sizes first: a compressed v5 file can expand far beyond its size on disk.
-        declared = sum(8 * int(np.prod(shape)) for _, shape, _ in scipy.io.whosmat(path))
-        if declared > MAX_MAT_BYTES:
-            raise ImportFormatError(
-                f"{path.name}: variables declare {declared} bytes, more than the "
-                f"{MAX_MAT_BYTES} allowed"
-            )
-        data = scipy.io.loadmat(path, squeeze_me=False, chars_as_strings=True)
+        names, _ = mat5.scan(path, set())
+        wanted = keys(names)
+        _, found = mat5.scan(path, wanted, memory_bytes, strings=set(_STRING_LIKE))
+    except mat5.TooBig as exc:
+        raise TooLarge(f"{path.name}: {exc}, more than the memory budget (docs/formats.md, "
+                       "\"Memory budget\")") from None
+    except mat5.MatError as exc:
+        raise ImportFormatError(f"{path.name}: {_mat_problem(exc)}") from None
+    for name, var in found.items():
+        _check_mat5(path, var)
+        plan.add(name, var.memory, f"{name} as read ({var.kind} {var.dims})")
+    # Declared sizes first: a compressed v5 file can expand far beyond its size on disk.
+    declared = sum(8 * var.size for var in found.values())
+    if declared > MAX_MAT_BYTES:
+        raise ImportFormatError(
+            f"{path.name}: variables declare {declared} bytes, more than the "
+            f"{MAX_MAT_BYTES} allowed"
+        )
+    plan.check()
+    if not found:  # loadmat reads every variable when given none
+        yield {}, plan
+        return
+    try:
+        data = scipy.io.loadmat(path, squeeze_me=False, chars_as_strings=True,
+                                variable_names=sorted(found))
     except _MAT_ERRORS as exc:
         raise ImportFormatError(f"{path.name}: not a readable MATLAB file: {exc}") from None
-    yield {key: value for key, value in data.items() if not key.startswith("__")}
+    yield {key: value for key, value in data.items() if not key.startswith("__")}, plan
+
+
+def _mat_problem(exc: mat5.MatError) -> str:
+    text = str(exc)
+    if text.startswith(("not a MATLAB", "empty file")):
+        return text
+    return f"not a readable MATLAB v5 file: {text}"
+
+
+def _check_mat5(path: Path, var: mat5.Variable) -> None:
+    """A cell array may only hold strings (for the string keys); anything else is refused
+    before loadmat reads it."""
+    if var.kind != "cell":
+        return
+    if var.name not in _STRING_LIKE:
+        raise ImportFormatError(f"{path.name}: {var.name}: a cell array of {var.size} entries "
+                                "(expected a numeric matrix)")
+    for i, item in enumerate(var.items):
+        if item.size and item.kind != "char":
+            raise ImportFormatError(f"{path.name}: {var.name}: cell entry {i} is a {item.kind} "
+                                    f"array of {item.dims} (expected a string)")
+        if item.size > MAX_NAME_CHARS:
+            raise ImportFormatError(f"{path.name}: {var.name}: cell entry {i} holds "
+                                    f"{item.size} characters, more than the {MAX_NAME_CHARS} "
+                                    "allowed")
+
+
+def _h5_plan(path: Path, f: Any, name: str, plan: MemoryPlan) -> None:
+    """Add what reading v7.3 variable ``name`` allocates to ``plan``: a raw signal is streamed
+    (but must be stored, not just declared); a cell's entries are checked to be strings."""
+    import h5py
+
+    obj = f[name]
+    if isinstance(obj, h5py.Group):
+        raise ImportFormatError(f"{name}: MATLAB structs are not supported (save plain arrays)")
+    kind = _h5_class(obj)
+    size = int(obj.size)
+    if name in _LAZY_KEYS:
+        if size and obj.id.get_storage_size() == 0:
+            raise ImportFormatError(
+                f"{path.name}: {name}: declares {tuple(reversed(obj.shape))} "
+                f"({size * obj.dtype.itemsize} bytes) but the file stores none of it (a "
+                "dataset never written)")
+        return
+    if kind == "cell":
+        if name not in _STRING_LIKE:
+            raise ImportFormatError(f"{path.name}: {name}: a cell array of {size} entries "
+                                    "(expected a numeric matrix)")
+        if size > mat5.MAX_CELL_ITEMS:
+            raise ImportFormatError(f"{path.name}: {name}: a cell array of {size} entries, "
+                                    f"more than the {mat5.MAX_CELL_ITEMS} allowed")
+        plan.add(name, size * (obj.dtype.itemsize + PY_STR_BYTES + 8), f"{name}'s cell entries")
+        for i, ref in enumerate(np.asarray(obj[()]).T.ravel()):
+            item = f[ref]
+            if isinstance(item, h5py.Group) or (item.size and _h5_class(item) != "char"
+                                                and not item.attrs.get("MATLAB_empty", 0)):
+                what = "struct" if isinstance(item, h5py.Group) else _h5_class(item)
+                raise ImportFormatError(f"{path.name}: {name}: cell entry {i} is a {what} "
+                                        "array (expected a string)")
+            if item.size > MAX_NAME_CHARS:
+                raise ImportFormatError(f"{path.name}: {name}: cell entry {i} holds "
+                                        f"{item.size} characters, more than the "
+                                        f"{MAX_NAME_CHARS} allowed")
+            plan.add(name, item.size * (item.dtype.itemsize + 8) + PY_STR_BYTES,
+                     f"{name}'s cell entries")
+        return
+    nbytes = size * obj.dtype.itemsize
+    if kind == "char":  # uint16 codes -> one Python str per row -> a string array
+        plan.add(name, nbytes + size * 16, f"{name} as read (char {tuple(obj.shape)})")
+    else:
+        # read whole, transposed to MATLAB's orientation, then a C-ordered float64 copy
+        plan.add(name, nbytes + size * 8, f"{name} as read ({kind} {tuple(reversed(obj.shape))})")
+
+
+def _h5_class(obj: Any) -> str:
+    kind = obj.attrs.get("MATLAB_class", b"")
+    return kind.decode() if isinstance(kind, bytes) else str(kind)
 
 
 class _MatlabMatrix:
@@ -212,8 +374,7 @@ def _h5_value(f: Any, obj: Any, name: str) -> Any:
 
     if isinstance(obj, h5py.Group):
         raise ImportFormatError(f"{name}: MATLAB structs are not supported (save plain arrays)")
-    kind = obj.attrs.get("MATLAB_class", b"")
-    kind = kind.decode() if isinstance(kind, bytes) else str(kind)
+    kind = _h5_class(obj)
     if obj.attrs.get("MATLAB_empty", 0):
         return np.zeros((0,)) if kind != "char" else np.asarray([], dtype=str)
     if kind == "char":
@@ -301,6 +462,7 @@ def import_ninapro(
     *,
     emg_rate_hz: float | None = None,
     mapping: Mapping[int, tuple[str, Mapping[str, float]]] | None = None,
+    memory_bytes: int | None = DEFAULT_MEMORY_BYTES,
 ) -> Session:
     """A NinaPro DB1/DB2 exercise file -> Session at 30 Hz with all six DOFs.
 
@@ -320,11 +482,16 @@ def import_ninapro(
       (label, {DOF: value}). The default is DB1 exercise 1 (:data:`NINAPRO_DB1_E1`), where codes
       5-8 (ring, little) stay trials with an all-zero cue. Other exercises need a ``mapping``.
 
+    ``memory_bytes`` bounds what the import allocates (docs/formats.md, "Memory budget").
+
     Raises:
         ImportFormatError: a key is missing or malformed, or there is no mapping for the exercise.
+        TooLarge: the import would need more than ``memory_bytes``.
     """
     path = Path(path)
-    with _mat_variables(path) as variables:
+    with _mat_variables(path, lambda names: set(names) & _NINAPRO_KEYS, memory_bytes) as (
+            variables, plan):
+        _plan_ninapro(path, variables, plan, emg_rate_hz)
         data = {k: np.asarray(v) for k, v in variables.items() if k in _NINAPRO_KEYS}
     for key in ("emg", "restimulus"):
         if key not in data:
@@ -396,6 +563,8 @@ def import_ninapro(
         ]
     if not runs:
         raise ImportFormatError(f"{path.name}: restimulus: no movement (all codes are 0)")
+    features = np.ascontiguousarray(features, dtype=np.float64)
+    features.flags.writeable = False  # the Session owns it as it is, without a private copy
     return Session(
         features=features,
         kinematics=kinematics,
@@ -410,6 +579,33 @@ def import_ninapro(
 
 
 _NINAPRO_KEYS = {"emg", "restimulus", "rerepetition", "subject", "exercise", "frequency"}
+
+
+def _plan_ninapro(path: Path, variables: dict[str, Any], plan: MemoryPlan,
+                  given: float | None) -> None:
+    """What :func:`import_ninapro` allocates beyond reading the file: the float64 EMG, the
+    30 Hz features (RMS envelope kept, or MAV features with pairs), the labels, the cue."""
+    emg = variables.get("emg")
+    if emg is None or len(np.shape(emg)) != 2:
+        return  # the import names the problem
+    n, c = (int(x) for x in np.shape(emg))
+    plan.add("emg", 8 * n * c, f"the float64 EMG ({n} x {c})")
+    rate = float(given) if given else 100.0 if c == 10 else 2000.0
+    frequency = variables.get("frequency")
+    if not given and frequency is not None and np.size(frequency) == 1:
+        try:
+            rate = float(np.asarray(frequency).ravel()[0])
+        except (TypeError, ValueError):
+            pass
+    if not np.isfinite(rate) or rate <= 0:
+        return
+    t = int(n * FRAME_RATE_HZ / rate) + 2
+    f = c if rate == 100.0 else c + c * (c - 1) // 2
+    plan.add("emg", 2 * 8 * t * f + 8 * n * 3,
+             f"the 30 Hz features ({t} frames x {f} columns) and the labels")
+    plan.add("restimulus", 8 * t * len(DOF_NAMES) + f * (PY_STR_BYTES + 32),
+             "the cue and the channel names")
+    plan.check()
 
 
 def _ninapro_rate(path: Path, emg: np.ndarray, data: dict, given: float | None) -> float:

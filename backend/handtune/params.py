@@ -1,6 +1,7 @@
 """The clinician's parameter model: per DOF, a [positive, negative] threshold and gain, a
-control mode and an enable switch, one frozen :class:`ParamSet` per version
-(docs/design.md, "Output modification" and "Control").
+control mode and an enable switch, and the optional output stages (latching filter, DOF
+competition, leak of the leaky mode, lock, link), one frozen :class:`ParamSet` per version
+(docs/design.md, "Output modification", "Output stages" and "Control").
 
 This module is the one place for the parameters' defaults, modes and bounds: the store persists
 a :class:`ParamSet`, the API's schemas and ``GET /api/limits`` derive from :func:`limits`, the
@@ -26,15 +27,22 @@ from .decoder import (
     default_parameters,
     effective_gains,
 )
+from .decoder.stages import COMPETITION_MAX, LATCH_MAX
 
 THRESHOLD_MAX = 0.95  # exclusive: (x - t)/(1 - t) needs t < 1; beyond 0.95 nothing ever moves
 GAIN_MAX = 10.0
 POSITION = "position"
 VELOCITY = "velocity"
-MODES = (POSITION, VELOCITY)
+LEAKY = "leaky"  # velocity control whose command leaks back to rest at `leak` per second
+LATCHING = "latching"  # position control holding the furthest deflection until reversed
+MODES = (POSITION, VELOCITY, LEAKY, LATCHING)
 DEFAULT_MODE = POSITION
 DIRECTIONS = ("pos", "neg")
 FIELDS = ("threshold", "gain")
+LEAK_MAX = 10.0  # 1/s; at 30 Hz a tick leaks at most a third of the command
+DEFAULT_LEAK = 1.0
+#: The optional per-DOF stage fields and their defaults (today's behaviour: all off).
+STAGE_FIELDS = ("latch", "competition", "leak", "lock", "link")
 
 
 def limits() -> dict[str, Any]:
@@ -47,6 +55,14 @@ def limits() -> dict[str, Any]:
         "modes": list(MODES),
         "default_mode": DEFAULT_MODE,
         "directions": list(DIRECTIONS),
+        "latch": {"min": 0.0, "max": LATCH_MAX, "min_exclusive": True, "max_exclusive": False,
+                  "default": None, "off": None},
+        "competition": {"min": 0.0, "max": COMPETITION_MAX, "max_exclusive": False,
+                        "default": 0.0},
+        "leak": {"min": 0.0, "max": LEAK_MAX, "max_exclusive": False, "default": DEFAULT_LEAK},
+        "lock": {"min": -1.0, "max": 1.0, "max_exclusive": False, "default": None},
+        "link": {"default": None},
+        "stages": list(STAGE_FIELDS),
     }
 
 
@@ -71,11 +87,21 @@ class Pair:
 
 @dataclasses.dataclass(frozen=True)
 class DofParams:
+    """One DOF. The stage fields (docs/design.md, "Output stages") default to off: ``latch``
+    None (the latching filter's C otherwise), ``competition`` 0, ``leak`` (the leaky mode's
+    rate, 1/s), ``lock`` None (a command position in [-1, 1] otherwise), ``link`` None (the
+    name of the DOF whose command this one follows otherwise)."""
+
     name: str
     threshold: Pair
     gain: Pair
     mode: str = DEFAULT_MODE
     enabled: bool = True
+    latch: float | None = None
+    competition: float = 0.0
+    leak: float = DEFAULT_LEAK
+    lock: float | None = None
+    link: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -84,6 +110,11 @@ class DofParams:
             "gain": self.gain.to_dict(),
             "mode": self.mode,
             "enabled": self.enabled,
+            "latch": self.latch,
+            "competition": self.competition,
+            "leak": self.leak,
+            "lock": self.lock,
+            "link": self.link,
         }
 
 
@@ -109,6 +140,28 @@ class ParamSet:
         enabled = np.array([d.enabled for d in self.dofs], dtype=bool)
         return thresholds, effective_gains(gains, enabled), enabled, tuple(d.mode for d in self.dofs)
 
+    def tuned_stages(self) -> dict[str, Any] | None:
+        """The optimiser's stages of this set in JSON form (``{"latch": [C or None],
+        "competition": [c]}``), None when both are off on every DOF."""
+        if all(d.latch is None and d.competition == 0 for d in self.dofs):
+            return None
+        return {"latch": [d.latch for d in self.dofs],
+                "competition": [d.competition for d in self.dofs]}
+
+    def stage_arrays(self) -> dict[str, np.ndarray]:
+        """The stages as arrays: ``latch`` (D,) C or NaN (off), ``competition`` (D,),
+        ``leak`` (D,), ``lock`` (D,) position or NaN, ``link`` (D,) leader index or -1."""
+        names = self.names
+        nan = float("nan")
+        return {
+            "latch": np.array([nan if d.latch is None else d.latch for d in self.dofs]),
+            "competition": np.array([d.competition for d in self.dofs], dtype=np.float64),
+            "leak": np.array([d.leak for d in self.dofs], dtype=np.float64),
+            "lock": np.array([nan if d.lock is None else d.lock for d in self.dofs]),
+            "link": np.array([-1 if d.link is None else names.index(d.link)
+                              for d in self.dofs], dtype=np.int64),
+        }
+
     def leaves(self) -> dict[str, Any]:
         """Every leaf by dotted path: ``{"thumb_flex.threshold.pos": 0.2, ...}``."""
         out: dict[str, Any] = {}
@@ -119,6 +172,8 @@ class ParamSet:
                     out[f"{d.name}.{field}.{direction}"] = getattr(pair, direction)
             out[f"{d.name}.mode"] = d.mode
             out[f"{d.name}.enabled"] = d.enabled
+            for field in STAGE_FIELDS:
+                out[f"{d.name}.{field}"] = getattr(d, field)
         return out
 
 
@@ -169,7 +224,7 @@ def dof_from_dict(path: str, value: Any) -> DofParams:
     """Validate one DOF's JSON object (thresholds in [0, 0.95), gains in [0, 10], finite)."""
     if not isinstance(value, Mapping):
         raise ParamsError(path, "expected an object")
-    allowed = {"name", "threshold", "gain", "mode", "enabled"}
+    allowed = {"name", "threshold", "gain", "mode", "enabled", *STAGE_FIELDS}
     extra = sorted(set(value) - allowed)
     if extra:
         raise ParamsError(f"{path}.{extra[0]}", "unknown field")
@@ -184,13 +239,51 @@ def dof_from_dict(path: str, value: Any) -> DofParams:
         raise ParamsError(f"{path}.enabled", f"expected true or false, got {enabled!r}")
     if not isinstance(value["name"], str):
         raise ParamsError(f"{path}.name", "expected a string")
+    latch = value.get("latch")
+    if latch is not None:
+        latch = _number(f"{path}.latch", latch, LATCH_MAX, True)
+        if latch == 0:
+            raise ParamsError(f"{path}.latch", "must be > 0 (null switches the latch off)")
+    lock = value.get("lock")
+    if lock is not None:
+        if isinstance(lock, bool) or not isinstance(lock, (int, float, np.integer, np.floating)):
+            raise ParamsError(f"{path}.lock", f"expected a number or null, got "
+                                              f"{type(lock).__name__}")
+        lock = float(lock)
+        if not -1.0 <= lock <= 1.0:  # also refuses NaN
+            raise ParamsError(f"{path}.lock", f"must be in [-1, 1], got {lock}")
+    link = value.get("link")
+    if link is not None and not isinstance(link, str):
+        raise ParamsError(f"{path}.link", "expected a DOF name or null")
     return DofParams(
         name=value["name"],
         threshold=_pair(f"{path}.threshold", value["threshold"], THRESHOLD_MAX, False),
         gain=_pair(f"{path}.gain", value["gain"], GAIN_MAX, True),
         mode=mode,
         enabled=enabled,
+        latch=latch,
+        competition=_number(f"{path}.competition", value.get("competition", 0.0),
+                            COMPETITION_MAX, True),
+        leak=_number(f"{path}.leak", value.get("leak", DEFAULT_LEAK), LEAK_MAX, True),
+        lock=lock,
+        link=link,
     )
+
+
+def _check_links(dofs: Sequence[DofParams], paths: Sequence[str]) -> None:
+    """A link names another DOF of the set, which is not itself linked (no chains)."""
+    names = [d.name for d in dofs]
+    for d, path in zip(dofs, paths):
+        if d.link is None:
+            continue
+        if d.link == d.name:
+            raise ParamsError(f"{path}.link", "a DOF cannot follow itself")
+        if d.link not in names:
+            raise ParamsError(f"{path}.link", f"unknown DOF {d.link!r} (this decoder has "
+                                              f"{names})")
+        if dofs[names.index(d.link)].link is not None:
+            raise ParamsError(f"{path}.link", f"{d.link!r} follows another DOF itself; link "
+                                              "to a DOF that is not linked")
 
 
 def params_from_dicts(version: int, dofs: Sequence[Any], dof_names: Sequence[str]) -> ParamSet:
@@ -211,7 +304,10 @@ def params_from_dicts(version: int, dofs: Sequence[Any], dof_names: Sequence[str
     missing = [n for n in dof_names if n not in by_name]
     if missing:
         raise ParamsError("dofs", f"missing DOF {missing[0]!r} (every DOF must be given)")
-    return ParamSet(version, tuple(by_name[n] for n in dof_names))
+    ordered = tuple(by_name[n] for n in dof_names)
+    given = {d.name: f"dofs[{i}]" for i, d in enumerate(by_name.values())}
+    _check_links(ordered, [given[d.name] for d in ordered])
+    return ParamSet(version, ordered)
 
 
 def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int) -> ParamSet:
@@ -221,7 +317,7 @@ def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int)
         raise ParamsError("dof", f"unknown DOF {dof!r} (this decoder has {list(names)})")
     index = names.index(dof)
     merged = current.dofs[index].to_dict()
-    extra = sorted(set(patch) - {*FIELDS, "mode", "enabled"})
+    extra = sorted(set(patch) - {*FIELDS, "mode", "enabled", *STAGE_FIELDS})
     if extra:
         raise ParamsError(extra[0], "unknown field")
     for key, value in patch.items():
@@ -241,6 +337,7 @@ def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int)
         raise ParamsError(path, str(exc).split(": ", 1)[1]) from None
     dofs = list(current.dofs)
     dofs[index] = new
+    _check_links(dofs, ["" if i == index else f"dofs[{i}]" for i in range(len(dofs))])
     return ParamSet(version, tuple(dofs))
 
 
@@ -271,12 +368,31 @@ def from_arrays(
     return params_from_dicts(version, dofs, dof_names)
 
 
-def with_arrays(current: ParamSet, thresholds: np.ndarray, gains: np.ndarray) -> ParamSet:
-    """``current`` with new (D, 2) thresholds and gains; modes and enable switches kept."""
-    return from_arrays(
+def with_arrays(current: ParamSet, thresholds: np.ndarray, gains: np.ndarray,
+                stages: Mapping[str, Any] | None = None) -> ParamSet:
+    """``current`` with new (D, 2) thresholds and gains; modes, enable switches and stages
+    kept, except the tuned stages in ``stages`` (an optimiser's ``{"latch": [C or None per
+    DOF], "competition": [c per DOF]}``)."""
+    new = from_arrays(
         current.version, current.names, thresholds, gains,
         enabled=[d.enabled for d in current.dofs], modes=[d.mode for d in current.dofs],
     )
+    tuned = dict(stages or {})
+    unknown = sorted(set(tuned) - {"latch", "competition"})
+    if unknown:
+        raise ParamsError(f"stages.{unknown[0]}", "unknown stage (expected latch, competition)")
+    dofs = []
+    for i, (old, dof) in enumerate(zip(current.dofs, new.dofs)):
+        merged = {**old.to_dict(), "threshold": dof.threshold.to_dict(),
+                  "gain": dof.gain.to_dict()}
+        for key, values in tuned.items():
+            if values is None:
+                continue
+            if len(values) != len(current.dofs):
+                raise ParamsError(f"stages.{key}", f"expected {len(current.dofs)} values")
+            merged[key] = values[i]
+        dofs.append(merged)
+    return params_from_dicts(current.version, dofs, current.names)
 
 
 def defaults_for(decoder: Decoder) -> ParamSet:

@@ -58,38 +58,79 @@ def decoder_record(decoder: Decoder, *, seed: int | None, protocol: str,
     }
 
 
-def train(session: Any, *, channels: int, seed: int, protocol: str) -> dict[str, Any]:
+def train(session: Any, *, channels: int, seed: int, protocol: str,
+          parameters: Sequence[Mapping[str, Any]] | None = None,
+          parameters_from: str | None = None) -> dict[str, Any]:
     """Split the session's trials (seeded, per movement) and fit a decoder on the training
-    half. Returns plain values a worker process can send back: ``{"document": decoder JSON,
-    "info": its row, "params": version 1 (the MKF defaults) as DOF objects}``."""
+    half, skipping the feature columns the session's ``meta["excluded_columns"]`` names (the
+    channels switched off in the signal check). Returns plain values a worker process can
+    send back: ``{"document": decoder JSON, "info": its row, "params": version 1 as DOF
+    objects}``: the MKF defaults, or (recalibration) ``parameters``, the DOF objects of
+    decoder ``parameters_from``'s current version, whose thresholds, gains, modes and stages
+    carry over DOF by DOF (a DOF they lack gets the defaults)."""
     from .evaluate import fit_on_split
 
-    decoder, _, test = fit_on_split(session, channels=channels, seed=seed)
-    return {
-        "document": decoder.to_json(),
-        "info": decoder_record(decoder, seed=seed, protocol=protocol, test=test),
-        "params": [d.to_dict() for d in defaults_for(decoder).dofs],
-    }
+    excluded = session.meta.get("excluded_columns") if isinstance(session.meta, dict) else None
+    exclude = [int(c) for c in excluded] if isinstance(excluded, list) else []
+    decoder, _, test = fit_on_split(session, channels=channels, seed=seed, exclude=exclude)
+    info = decoder_record(decoder, seed=seed, protocol=protocol, test=test)
+    dofs = [d.to_dict() for d in defaults_for(decoder).dofs]
+    if parameters is not None:
+        dofs = carried_parameters(dofs, parameters)
+        info["parameters_from"] = parameters_from
+    if exclude:
+        info["excluded_channels"] = exclude
+    return {"document": decoder.to_json(), "info": info, "params": dofs}
+
+
+def carried_parameters(defaults: Sequence[Mapping[str, Any]],
+                       old: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Recalibration: the new decoder's DOF objects with every DOF the old decoder also has
+    taken from it (a link to a DOF the new decoder lacks is dropped)."""
+    names = {d["name"] for d in defaults}
+    by_name = {d["name"]: dict(d) for d in old if d.get("name") in names}
+    out = []
+    for d in defaults:
+        carried = by_name.get(d["name"])
+        if carried is not None and carried.get("link") not in (None, *names):
+            carried["link"] = None
+        out.append(carried if carried is not None else dict(d))
+    return out
 
 
 def store_trained(store: Store, trained: Mapping[str, Any], *, session_id: str, actor: str,
                   source: str = "api", job_id: str | None = None) -> dict[str, Any]:
     """Store what :func:`train` returned, with its parameter version 1."""
     params = params_from_dicts(1, trained["params"], trained["info"]["dof_names"])
+    origin = trained["info"].get("parameters_from")
+    extra = {} if origin is None else {"reason": f"parameters from decoder {origin}"}
     return store.add_decoder(None, trained["info"], session_id=session_id, params=params,
                              actor=actor, source=source, job_id=job_id,
-                             document=trained["document"])
+                             document=trained["document"], **extra)
 
 
 # -- parameters from the optimiser --------------------------------------------------------------
 def apply_parameters(store: Store, decoder_id: str, thresholds: Any, gains: Any, *,
-                     actor: str, reason: str) -> ParamSet:
-    """A new parameter version with these (D, 2) thresholds and gains (modes and switches
-    kept), audited as the optimiser's."""
+                     actor: str, reason: str, user: str | None = None,
+                     note: str | None = None,
+                     stages: Mapping[str, Any] | None = None) -> ParamSet:
+    """A new parameter version with these (D, 2) thresholds and gains (modes, switches and
+    output stages kept, except the tuned ``stages``: ``{"latch": [...], "competition":
+    [...]}``), audited as the optimiser's, in the name of the account ``user`` who applied
+    it."""
     new, _ = store.update_params(
-        decoder_id, lambda current: with_arrays(current, thresholds, gains),
-        actor=actor, source="optimiser", reason=reason)
+        decoder_id, lambda current: with_arrays(current, thresholds, gains, stages),
+        actor=actor, source="optimiser", reason=reason, user=user, note=note)
     return new
+
+
+def job_stages(store: Store, job_id: str, point: int | None) -> dict[str, Any] | None:
+    """The output stages a finished optimisation (or frontier point) tuned, or None (a job
+    :func:`job_parameters` has checked)."""
+    result = store.get_job(job_id)["result"]
+    chosen = result["points"][point] if point is not None and "points" in result else result
+    stages = chosen.get("stages")
+    return stages if isinstance(stages, dict) else None
 
 
 def job_parameters(store: Store, decoder_id: str, job_id: str,
@@ -141,9 +182,13 @@ def parse_decoder_document(data: Any) -> tuple[Decoder, ParamSet]:
     return decoder, params
 
 
-def import_decoder(store: Store, data: Any, *, actor: str, source: str) -> dict[str, Any]:
+def import_decoder(store: Store, data: Any, *, actor: str, source: str,
+                   user: str | None = None, note: str | None = None,
+                   reason: str | None = None) -> dict[str, Any]:
     """Store an imported decoder document. It is linked to its session when that session is in
-    this store and fits (channels, DOFs, trials and fingerprint); otherwise it stands alone."""
+    this store and fits (channels, DOFs, trials and fingerprint); otherwise it stands alone.
+    Its parameters become version 1 with ``reason``, and the import is an audit event
+    (``decoder.import``) naming the account ``user`` (docs/security.md)."""
     decoder, params = parse_decoder_document(data)
     session_id = data.get("session") if isinstance(data.get("session"), str) else None
     test = None
@@ -162,8 +207,14 @@ def import_decoder(store: Store, data: Any, *, actor: str, source: str) -> dict[
             else:
                 test = np.setdiff1d(np.arange(session["n_trials"]), decoder.train_trials_)
     info = decoder_record(decoder, seed=None, protocol="paper", test=test, origin="imported")
+    origin = data.get("exported_from") if isinstance(data.get("exported_from"), str) else None
+    reason = reason or (f"imported from decoder {origin}" if origin else "imported")
+    event = {"path": "decoder.import", "actor": actor, "user": user, "source": source,
+             "note": note, "reason": reason,
+             "new": {"exported_from": origin, "session": session_id,
+                     "params": [d.to_dict() for d in params.dofs]}}
     return store.add_decoder(decoder, info, session_id=session_id, params=params,
-                             actor=actor, source=source)
+                             actor=actor, source=source, reason=reason, event=event)
 
 
 # -- session traces -----------------------------------------------------------------------------
@@ -204,3 +255,72 @@ def session_traces(arrays: Mapping[str, Any], *, start: int, stop: int | None,
         "features": out_features,
         "trials": inside.tolist(),
     }
+
+
+# -- recordings: append, compare ------------------------------------------------------------------
+def append_sessions(base: Any, added: Any, *, meta: Mapping[str, Any] | None = None) -> Any:
+    """A new session: ``base``'s samples and trials, then ``added``'s (its trial bounds moved
+    by base's length); neither changes. The channels (kinds and names), DOFs and rate must
+    be the same. ``meta``: base's, with ``appended`` ({``base``, ``added``: their
+    fingerprints, ``at``: the sample where added's begin}) and added's recording details
+    under ``added_meta``, unless given."""
+    from .session import Session
+
+    for key in ("channel_kinds", "dof_names"):
+        if tuple(getattr(base, key)) != tuple(getattr(added, key)):
+            raise Refused(422, f"append: {key} differ ({len(getattr(base, key))} and "
+                               f"{len(getattr(added, key))}); a session is appended only to "
+                               "one with the same channels and DOFs")
+    if base.channel_names is not None and added.channel_names is not None and \
+            tuple(base.channel_names) != tuple(added.channel_names):
+        raise Refused(422, "append: channel_names differ")
+    if base.rate_hz != added.rate_hz:
+        raise Refused(422, f"append: rates differ ({base.rate_hz} and {added.rate_hz} Hz)")
+    at = base.n_samples
+    if meta is None:
+        meta = {**base.meta,
+                "appended": {"base": base.fingerprint(), "added": added.fingerprint(),
+                             "at": at, "base_trials": base.n_trials,
+                             "added_trials": added.n_trials},
+                "added_meta": dict(added.meta)}
+    return Session(
+        features=np.concatenate([base.features, added.features]),
+        kinematics=np.concatenate([base.kinematics, added.kinematics]),
+        rate_hz=base.rate_hz,
+        trial_bounds=np.concatenate([base.trial_bounds, added.trial_bounds + at]),
+        channel_kinds=tuple(base.channel_kinds),
+        dof_names=tuple(base.dof_names),
+        channel_names=base.channel_names or added.channel_names,
+        trial_movements=tuple(base.movements()) + tuple(added.movements()),
+        meta=dict(meta),
+    )
+
+
+def compare_decoders(session: Any, decoders: Sequence[tuple[str, Any, Any, Any]], *,
+                     seed: int = 0) -> dict[str, Any]:
+    """Old and new decoders side by side on one session's test trials (recalibration): the
+    test trials of the first decoder trained on this session (its fingerprint), else the
+    session's seeded per-movement test half. ``decoders``: ``(id, decoder, thresholds,
+    gains)``; each gets its KF, MKF and current-parameter metrics on those trials."""
+    from .evaluate import evaluate_decoder, split_trials
+
+    trials = None
+    for _, decoder, _, _ in decoders:
+        if getattr(decoder, "session_fingerprint_", None) == session.fingerprint():
+            trials = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
+            break
+    if trials is None or not len(trials):
+        trials = split_trials(session, seed)[1]
+    out = []
+    for ident, decoder, thresholds, gains in decoders:
+        if len(decoder.baseline_) != session.n_channels:
+            raise Refused(422, f"decoders: {ident} takes {len(decoder.baseline_)} channels, "
+                               f"the session has {session.n_channels}")
+        if tuple(decoder.dof_names_) != tuple(session.dof_names):
+            raise Refused(422, f"decoders: {ident}'s DOFs are not the session's")
+        scores = evaluate_decoder(decoder, session, trials, np.asarray(thresholds, float),
+                                  np.asarray(gains, float), traces=False)
+        out.append({"id": ident, "trained_here":
+                    getattr(decoder, "session_fingerprint_", None) == session.fingerprint(),
+                    **{k: scores[k] for k in ("kf", "mkf", "current")}})
+    return {"trials": [int(t) for t in trials], "decoders": out}

@@ -3,6 +3,22 @@
 
 const SOURCE_HEADER = { "X-Handtune-Source": "page" };
 
+// Accounts (issue 15): every request says how long the person has been idle on the page
+// (X-Handtune-Idle, seconds), so that background polls never keep an idle session signed in;
+// a 401 tells the sign-in cover (auth.js) to show. Both are set by auth.js.
+let idleSeconds = () => 0;
+let onUnauthorized = () => {};
+
+/** auth.js: the idle clock, and what to do when the server says "not signed in". */
+export function configureSession({ idle, unauthorized }) {
+  if (idle) idleSeconds = idle;
+  if (unauthorized) onUnauthorized = unauthorized;
+}
+
+function idleHeader() {
+  return { "X-Handtune-Idle": Math.max(0, idleSeconds()).toFixed(1) };
+}
+
 export class ApiError extends Error {
   /** @param {number} status HTTP status (0: no answer) @param {string} code @param {string} detail */
   constructor(status, code, detail) {
@@ -27,7 +43,7 @@ function describe(body, text, status, statusText) {
       .join("; ");
   }
   if (detail && typeof detail === "object") return JSON.stringify(detail);
-  if (status === 401) return "Not signed in: open the link with ?token=… that `handtune serve` printed.";
+  if (status === 401) return "Not signed in: sign in with your username and password (or open the address `handtune serve` printed).";
   const snippet = (text || "").trim().slice(0, 200);
   return `The server answered ${status} ${statusText || ""}${snippet ? `: ${snippet}` : ""}`.trim();
 }
@@ -44,7 +60,9 @@ async function parse(resp) {
   }
   if (!resp.ok) {
     const code = body && typeof body.error === "string" ? body.error : `http_${resp.status}`;
-    throw new ApiError(resp.status, code, describe(body, text, resp.status, resp.statusText));
+    const error = new ApiError(resp.status, code, describe(body, text, resp.status, resp.statusText));
+    if (resp.status === 401) onUnauthorized(error);
+    throw error;
   }
   return body;
 }
@@ -55,7 +73,7 @@ async function parse(resp) {
  * @returns {Promise<any>} the decoded JSON answer (null when empty)
  */
 export async function api(method, path, { body, rawJson, headers = {}, signal } = {}) {
-  const init = { method, credentials: "same-origin", headers: { Accept: "application/json", ...headers }, signal };
+  const init = { method, credentials: "same-origin", headers: { Accept: "application/json", ...idleHeader(), ...headers }, signal };
   if (method !== "GET" && method !== "HEAD") Object.assign(init.headers, SOURCE_HEADER);
   if (body !== undefined || rawJson !== undefined) {
     // rawJson: a JSON text sent as it is (an imported decoder document).
@@ -89,6 +107,7 @@ export function upload(path, file, onProgress, field = "file") {
     xhr.withCredentials = true;
     xhr.setRequestHeader("Accept", "application/json");
     xhr.setRequestHeader("X-Handtune-Source", "page");
+    xhr.setRequestHeader("X-Handtune-Idle", idleHeader()["X-Handtune-Idle"]);
     xhr.upload.onprogress = (ev) => {
       if (ev.lengthComputable && onProgress) onProgress(ev.loaded / ev.total, ev.loaded, ev.total);
     };
@@ -104,7 +123,9 @@ export function upload(path, file, onProgress, field = "file") {
         resolve(body);
       } else {
         const code = body && typeof body.error === "string" ? body.error : `http_${xhr.status}`;
-        reject(new ApiError(xhr.status, code, describe(body, xhr.responseText, xhr.status, xhr.statusText)));
+        const error = new ApiError(xhr.status, code, describe(body, xhr.responseText, xhr.status, xhr.statusText));
+        if (xhr.status === 401) onUnauthorized(error);
+        reject(error);
       }
     };
     xhr.onerror = () => reject(new ApiError(0, "network", "The upload was interrupted: the server closed the connection."));

@@ -5,6 +5,8 @@ import { get } from "./api.js";
 import { COLORS, CONFIG, axisRef, baseLayout, plotly, stackedLayout } from "./charts.js";
 import { state, on, decoderPath } from "./state.js";
 import { $, clearError, debounce, fmt, guarded, h, showError } from "./ui.js";
+import { compare, showVerdicts, verdictBox } from "./verdict.js";
+import { term } from "./words.js";
 
 const CONDITIONS = [
   ["kf", "plain KF", COLORS.kf],
@@ -21,12 +23,18 @@ function renderMetrics() {
     ...CONDITIONS.filter(([key]) => evaluation[key]).map(([key, title]) => {
       const m = evaluation[key];
       return h("tr", { dataset: { condition: key } },
-        h("th", { scope: "row" }, title),
+        h("th", { scope: "row" }, key === "current" ? title : term(key, title)),
         h("td", { class: "num" }, fmt(m.intended_rmse)),
         h("td", { class: "num" }, fmt(m.unintended_rmse)),
         h("td", { class: "num" }, fmt(m.hold_s, 2)));
     }),
   );
+  // In words and colour: the parameters in use against the two references.
+  const current = evaluation.current;
+  showVerdicts("evaluate-verdict", current ? [
+    evaluation.kf ? verdictBox("Parameters in use against the plain KF", compare(evaluation.kf, current), { id: "evaluate-verdict-kf" }) : null,
+    evaluation.mkf ? verdictBox("Parameters in use against the default MKF", compare(evaluation.mkf, current), { id: "evaluate-verdict-mkf" }) : null,
+  ] : []);
 }
 
 /** Per-trial RMSE values split into intended and unintended pairs for one condition. */
@@ -114,6 +122,13 @@ async function renderTrace() {
 async function load(button) {
   if (!state.decoderId) {
     $("#evaluate-status").textContent = "No decoder yet: train one first.";
+    return;
+  }
+  if (state.decoder && !state.decoder.session) {
+    // Imported without its session: nothing to score (capabilities.js says what it can do).
+    $("#evaluate-status").textContent = "Nothing to evaluate: this decoder's training session is not in the store.";
+    showVerdicts("evaluate-verdict", []);
+    $("#metrics-table tbody").replaceChildren();
     return;
   }
   await guarded(button, "evaluate-error", async () => {

@@ -5,9 +5,11 @@
 import { followJob, post } from "./api.js";
 import { COLORS, CONFIG, baseLayout, plotly } from "./charts.js";
 import { DIRECTIONS, dofLabel, pairAt, sameParameters } from "./dofs.js";
+import { describeLimit, limits, markField, parseNumber, withinLimit } from "./limits.js";
 import { applyJobResult } from "./optimise.js";
 import { state, on, decoderPath } from "./state.js";
 import { $, fmt, guarded, h, progressLine } from "./ui.js";
+import { compare, showVerdicts, verdictBox } from "./verdict.js";
 
 let frontier = null; // the job's result: {kf, mkf, points: [...]}
 let frontierJob = null; // its job id (Apply names the job and the point)
@@ -110,15 +112,44 @@ function select(index) {
     }),
   );
   $("#frontier-apply").disabled = index === inUseIndex();
+  // In words and colour: this point against the references and against the point in use.
+  const used = inUseIndex();
+  const mkf = frontier.mkf || frontier.default || null;
+  showVerdicts("frontier-verdict", [
+    used >= 0 && used !== index ? verdictBox("This point against the point in use", compare(frontier.points[used], p), { id: "frontier-verdict-used" }) : null,
+    frontier.kf ? verdictBox("This point against the plain KF", compare(frontier.kf, p), { id: "frontier-verdict-kf" }) : null,
+    mkf ? verdictBox("This point against the default MKF", compare(mkf, p), { id: "frontier-verdict-mkf" }) : null,
+  ]);
   draw();
 }
 
+/**
+ * The weights typed: "0.5, 1, 1.5" or, with decimal commas, "0,5; 1; 1,5" (or "0,5 1 1,5").
+ * A comma is a decimal comma when the items are separated by ";" or spaces and no item
+ * has a point. Each is checked against the server's limits (GET /api/limits).
+ */
+export function parseWeights(text) {
+  const t = String(text).trim();
+  let items = t.split(/\s*;\s*|\s+|,\s+/).filter(Boolean);
+  const decimalComma = items.length > 1 && !t.includes(".") && items.every((i) => (i.match(/,/g) || []).length <= 1);
+  if (!decimalComma) items = items.flatMap((i) => i.split(",")).filter(Boolean);
+  return items.map(parseNumber);
+}
+
 function readWeights() {
-  const text = $("#frontier-weights").value.trim();
-  const weights = text.split(/[\s,;]+/).filter(Boolean).map(Number);
-  if (!weights.length || weights.some((w) => !Number.isFinite(w) || w <= 0)) {
-    throw new Error(`Intended weights: numbers > 0 separated by commas, got "${text}".`);
-  }
+  const input = $("#frontier-weights");
+  const text = input.value.trim();
+  const weights = parseWeights(text);
+  const spec = (limits.frontier && limits.frontier.weights) || { items: { type: "number", min: 0, min_exclusive: true } };
+  const item = spec.items || {};
+  const bad = weights.find((w) => !withinLimit(w, item));
+  let message = "";
+  if (!weights.length) message = "Intended weights: enter one or more weights, e.g. 0.5, 1, 2.";
+  else if (bad !== undefined) message = `Intended weights: each must be ${describeLimit(item)} (you typed "${text}"; decimal commas: separate the weights with ";").`;
+  else if (spec.max_length && weights.length > spec.max_length) message = `Intended weights: at most ${spec.max_length} weights (you typed ${weights.length}).`;
+  else if (new Set(weights).size !== weights.length) message = "Intended weights: each weight once (a repeated one would be computed twice).";
+  markField(input, message);
+  if (message) throw new Error(message);
   return weights;
 }
 
@@ -154,7 +185,8 @@ export function setupFrontier() {
       if (chosen === null) return;
       button.disabled = true;
       try {
-        await applyJobResult(frontierJob, chosen);
+        const p = frontier.points[chosen];
+        await applyJobResult(frontierJob, chosen, `frontier point ${chosen + 1} (intended weight ${p.intended_weight}) of job ${frontierJob}`);
       } finally {
         button.disabled = chosen === inUseIndex();
       }

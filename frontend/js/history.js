@@ -2,6 +2,7 @@
 // rows that made it): who, when, why, what changed, and Revert (itself a new, audited version).
 
 import { get, post } from "./api.js";
+import { askReason } from "./reason.js";
 import { state, on, decoderPath, setParams, reloadParams } from "./state.js";
 import { settled } from "./tune.js";
 import { $, clearError, debounce, fmt, fmtTime, guarded, h, showError } from "./ui.js";
@@ -52,7 +53,7 @@ async function load() {
           h("td", {}, source, v.actor || first.actor ? h("span", { class: "muted small" }, ` (${v.actor ?? first.actor})`) : null),
           what,
           h("td", {}, isCurrent ? "" : h("button", {
-            type: "button", class: "secondary small", "aria-label": `Revert to version ${v.version}`,
+            type: "button", class: "secondary small needs-clinician", "aria-label": `Revert to version ${v.version}`,
             onclick: (ev) => revert(v.version, ev.currentTarget),
           }, "Revert")));
       }),
@@ -63,9 +64,12 @@ async function load() {
 }
 
 async function revert(version, button) {
+  const reason = await askReason(`Revert to version ${version}`, `revert to version ${version}`,
+    "A new version equal to the old one; the hand uses it at once.");
+  if (!reason) return;
   await guarded(button, "history-error", async () => {
     await settled();
-    const answer = await post(decoderPath("/params/revert"), { version, reason: `revert to version ${version}` });
+    const answer = await post(decoderPath("/params/revert"), { version, reason });
     if (answer && answer.dofs) setParams(answer, "revert");
     else await reloadParams("revert");
   });

@@ -1,22 +1,18 @@
 // The live side: the viser hand (iframe at GET /api/viewer's url), start/stop of a source,
 // the loop's statistics, and live traces of raw / output / command per DOF from the WebSocket
-// /api/live/ws, drawn with plotly's extendTraces a few times a second (not once per tick).
+// /api/live/ws, drawn by traces.js with plotly's extendTraces a few times a second (not once
+// per tick).
 
 import { get, post } from "./api.js";
 import { COLORS, CONFIG, axisRef, plotly, stackedLayout } from "./charts.js";
+import { askReason } from "./reason.js";
 import { state, on } from "./state.js";
+import { flushTraces, setupTraces } from "./traces.js";
+import { term } from "./words.js";
 import { $, clearError, fmt, guarded, h, showError } from "./ui.js";
 
 const WINDOW_S = 10;
 const FLUSH_MS = 150;
-// Drawn in this order: the command (wide) under the output, so both show where they agree.
-const SERIES = [
-  ["raw", "raw (filter state)", COLORS.raw, 1],
-  ["command", "command", COLORS.command, 3.5],
-  ["output", "output", COLORS.output, 1.5],
-  ["target", "target", COLORS.target, 1.5],
-];
-
 const live = {
   ws: null,
   retry: 0,
@@ -31,76 +27,6 @@ const live = {
 };
 // For tests and scripts: the last tick received and the count.
 window.handtuneLive = live;
-
-function dofNames() {
-  if (state.params && state.params.dofs) return state.params.dofs.map((d) => d.name);
-  if (live.lastTick) return live.lastTick.output.map((_, i) => `DOF ${i}`);
-  return [];
-}
-
-function chartVisible() {
-  const dock = $("#hand-dock");
-  return dock && getComputedStyle(dock).display !== "none";
-}
-
-function emptyTraces(names) {
-  const data = [];
-  names.forEach((_, d) => {
-    for (const [key, title, color, width] of SERIES) {
-      data.push({
-        type: "scatter", mode: "lines", x: [], y: [], name: title, legendgroup: key, showlegend: d === 0,
-        yaxis: axisRef(d), line: { color, width, dash: key === "target" ? "dash" : "solid" },
-      });
-    }
-  });
-  return data;
-}
-
-async function resetChart() {
-  live.names = dofNames();
-  const layout = stackedLayout(live.names, { gap: 0.025, extra: { margin: { l: 28, r: 8, t: 4, b: 32 }, uirevision: "live" } });
-  // Rows are short here: one tick label (0) per row; the range is always [-1, 1].
-  live.names.forEach((_, i) => { layout[i === 0 ? "yaxis" : `yaxis${i + 1}`].tickvals = [0]; });
-  layout.xaxis.title = { text: "time (s)" };
-  layout.xaxis.autorange = true;
-  await plotly().react("live-chart", emptyTraces(live.names), layout, { ...CONFIG, displayModeBar: false });
-  live.drawn = false;
-}
-
-/** Draw what arrived since the last flush (or everything kept when the chart was hidden). */
-function flush() {
-  if (!window.Plotly || !chartVisible()) return;
-  const el = $("#live-chart");
-  const names = dofNames();
-  if (!names.length || live.resetting) return;
-  if (!el.data || names.join() !== live.names.join()) {
-    live.resetting = true;
-    resetChart().finally(() => { live.resetting = false; });
-    return;
-  }
-  const ticks = live.drawn ? live.buffer : live.history;
-  live.buffer = [];
-  if (!ticks.length) return;
-  const x = [];
-  const y = [];
-  const indices = [];
-  const D = names.length;
-  for (let d = 0; d < D; d++) {
-    SERIES.forEach(([key], s) => {
-      indices.push(d * SERIES.length + s);
-      x.push(ticks.map((t) => t.t));
-      y.push(ticks.map((t) => (t[key] ? t[key][d] : null)));
-    });
-  }
-  const maxPoints = Math.round(WINDOW_S * 30);
-  if (!live.drawn) {
-    // After being hidden: replace the data wholesale instead of extending stale traces.
-    el.data.forEach((trace, i) => { trace.x = []; trace.y = []; });
-  }
-  // maxPoints keeps the last WINDOW_S per trace; the x axis autoranges over them.
-  plotly().extendTraces(el, { x, y }, indices, maxPoints);
-  live.drawn = true;
-}
 
 function onTick(msg) {
   if (!msg || !Array.isArray(msg.output)) return;
@@ -137,7 +63,7 @@ function connect() {
   ws.onclose = (ev) => {
     live.ws = null;
     if (ev.code === 4401 || ev.code === 1008) {
-      showError("live-error", new Error("The live stream refused the connection: not signed in (open the link with ?token=…)."));
+      showError("live-error", new Error("The live stream refused the connection: not signed in (sign in again)."));
       return;
     }
     // Reconnect with a growing delay: the server may be restarting.
@@ -209,33 +135,43 @@ function sourceBody() {
 
 function renderStatus(s) {
   live.status = s;
-  const running = s && (s.state === "running" || s.running === true);
+  const fault = Boolean(s && s.state === "fault");
+  const running = s && (s.state === "running" || fault || s.running === true);
   const pill = $("#live-state");
   const kind = s && s.source ? (typeof s.source === "string" ? s.source : s.source.kind) : "";
-  pill.textContent = running ? `running${kind ? `: ${kind}` : ""}` : (s && s.state) || "stopped";
-  pill.classList.toggle("on", Boolean(running));
+  pill.textContent = fault ? "FAULT: hand at rest" : running ? `running${kind ? `: ${kind}` : ""}` : (s && s.state) || "stopped";
+  pill.classList.toggle("on", Boolean(running) && !fault);
+  pill.classList.toggle("fault", fault);
   $("#live-stop").disabled = !running;
   const facts = [["State", pill.textContent]];
   if (s) {
     if (s.decoder) facts.push(["Decoder", String(s.decoder)]);
-    if (Number.isFinite(s.rate_hz)) facts.push(["Rate (Hz)", fmt(s.rate_hz, 1)]);
-    if (s.params_version !== undefined && s.params_version !== null) facts.push(["Parameter version", String(s.params_version)]);
+    if (Number.isFinite(s.rate_hz)) facts.push(["Update rate (Hz)", fmt(s.rate_hz, 1)]);
+    if (s.params_version !== undefined && s.params_version !== null) facts.push([term("version", "Parameter version"), String(s.params_version)]);
     if (s.error) facts.push(["Error", String(s.error)]);
     // GET /api/live: {state, source: {kind, ...}, ticks: {count, late, dropped, cost_mean_ms, ...}, faults}
     const stats = s.ticks && typeof s.ticks === "object" ? s.ticks : s.stats || {};
-    for (const [key, title, digits] of [["count", "Ticks", 0], ["late", "Late ticks", 0], ["dropped", "Dropped ticks", 0],
-      ["cost_mean_ms", "Tick cost mean (ms)", 2], ["cost_p99_ms", "Tick cost p99 (ms)", 2], ["jitter_p99_ms", "Period jitter p99 (ms)", 2]]) {
-      if (Number.isFinite(stats[key])) facts.push([title, fmt(stats[key], digits)]);
+    for (const [key, title, digits, glossary] of [["count", "Updates (ticks)", 0, "ticks"], ["late", "Late updates", 0, "late"], ["dropped", "Dropped updates", 0, "dropped"],
+      ["cost_mean_ms", "Update cost, mean (ms)", 2, "cost"], ["cost_p99_ms", "Update cost, slowest 1 % (ms)", 2, "cost"], ["jitter_p99_ms", "Period jitter p99 (ms)", 2, "jitter"]]) {
+      if (Number.isFinite(stats[key])) facts.push([term(glossary, title), fmt(stats[key], digits)]);
     }
     const faults = s.faults || s.fault_counters;
     if (faults && typeof faults === "object") {
       const text = Object.entries(faults).filter(([, v]) => Number(v) > 0).map(([k, v]) => `${k.replace(/_/g, " ")} ${v}`).join(", ");
-      facts.push(["Faults", text || "none"]);
+      facts.push([term("faults", "Faults"), text || "none"]);
     }
     if (s.clients !== undefined) facts.push(["Stream clients", String(s.clients)]);
   }
   facts.push(["Frames received here", String(live.ticks)]);
-  $("#live-stats").replaceChildren(...facts.flatMap(([k, v]) => [h("dt", {}, k), h("dd", {}, v)]));
+  // Same facts as last time: change the values only (an open explanation stays open).
+  const list = $("#live-stats");
+  const keys = facts.map(([k]) => (typeof k === "string" ? k : k.firstChild.textContent)).join("|");
+  if (list.dataset.keys === keys) {
+    list.querySelectorAll("dd").forEach((dd, i) => { dd.textContent = facts[i][1]; });
+    return;
+  }
+  list.dataset.keys = keys;
+  list.replaceChildren(...facts.flatMap(([k, v]) => [h("dt", {}, k), h("dd", {}, v)]));
 }
 
 async function pollStatus() {
@@ -248,9 +184,13 @@ async function pollStatus() {
 }
 
 async function start(button) {
+  if (!state.decoderId) return showError("live-error", new Error("Train or pick a decoder first."));
+  const kind = $("#live-source").value;
+  const reason = await askReason("Start the hand", `live session (${kind})`,
+    "The decoder drives the hand from now on.");
+  if (!reason) return undefined;
   await guarded(button, "live-error", async () => {
-    if (!state.decoderId) throw new Error("Train or pick a decoder first.");
-    const answer = await post("/api/live/start", { decoder: state.decoderId, source: sourceBody() });
+    const answer = await post("/api/live/start", { decoder: state.decoderId, source: sourceBody(), reason });
     renderStatus(answer && answer.state ? answer : await get("/api/live"));
     connect();
   });
@@ -280,7 +220,7 @@ export function setupLive() {
   sourceFields();
   on("sessions", renderSessionOptions);
   on("view", (view) => {
-    if (view === "tune" || view === "live") {
+    if (view === "tune" || view === "live" || view === "record") { // record: the hand plays the cue
       loadViewer();
       if (window.Plotly) {
         plotly().Plots.resize($("#live-chart"));
@@ -290,6 +230,7 @@ export function setupLive() {
     if (view === "live") pollStatus();
   });
   connect();
-  setInterval(flush, FLUSH_MS);
+  setupTraces(live);
+  setInterval(() => flushTraces(live), FLUSH_MS);
   setInterval(() => { if (state.view === "live" || state.view === "tune") pollStatus(); }, 2000);
 }

@@ -2,6 +2,8 @@
 // load sessions and decoders, and open on the main screen — Tune beside the live hand — when a
 // decoder exists, else on Sessions. Views are addressed by the hash (#sessions, #tune, ...).
 
+import { askToSignIn, currentAccount, setupAccount, watchActivity } from "./auth.js";
+import { setupAudit } from "./audit.js";
 import { pollDriving, runningDecoder, setupDriving } from "./driving.js";
 import { setupEvaluate } from "./evaluate.js";
 import { setupFrontier } from "./frontier.js";
@@ -9,14 +11,19 @@ import { setupHistory } from "./history.js";
 import { loadLimits } from "./limits.js";
 import { setupLive } from "./live.js";
 import { setupOptimise } from "./optimise.js";
+import { setupRecord } from "./record.js";
 import { setupSessions } from "./sessions.js";
+import { setupSignals } from "./signals.js";
 import { state, emit, on, refreshDecoders, refreshSessions, selectDecoder } from "./state.js";
+import { setupCapabilities } from "./capabilities.js";
+import { setupReport } from "./report.js";
 import { setupTask } from "./task.js";
 import { setupTrain, decoderLabel } from "./train.js";
 import { setupTune, settled } from "./tune.js";
 import { $, $$, clearError, h, showGlobalError } from "./ui.js";
+import { setupWords } from "./words.js";
 
-const VIEWS = ["sessions", "train", "tune", "evaluate", "live"];
+const VIEWS = ["sessions", "signals", "record", "train", "tune", "evaluate", "live", "report"];
 
 function show(view) {
   if (!VIEWS.includes(view)) view = state.decoderId ? "tune" : "sessions";
@@ -73,9 +80,29 @@ async function boot() {
     url.searchParams.delete("token");
     history.replaceState(null, "", url.pathname + url.search + url.hash);
   }
+  // Who is signed in, before anything of a patient loads (issue 15).
+  let me = null;
+  try {
+    me = await currentAccount();
+  } catch (err) {
+    showGlobalError(err);
+  }
+  setupAccount(me);
+  if (!me) {
+    showGlobalError(new Error("Not signed in: sign in with your username and password, or open the address `handtune serve` printed (it ends in ?token=…)."));
+    askToSignIn();
+    document.body.dataset.ready = "1";
+    return;
+  }
+  const frame = document.getElementById("viewer-frame");
+  frame.addEventListener("load", () => {
+    try { watchActivity(frame.contentWindow); } catch { /* another origin: not ours */ }
+  });
   setupTabs();
   setupDecoderPicker();
   setupSessions();
+  setupSignals(); // Signals -> Record -> Train -> Tune
+  setupRecord();
   setupTrain();
   setupTune();
   setupOptimise();
@@ -84,7 +111,11 @@ async function boot() {
   setupEvaluate();
   setupLive();
   setupTask();
+  setupReport();
+  setupCapabilities();
+  setupWords(); // the "?" explanations of the terms the views show
   setupDriving();
+  setupAudit();
   try {
     await loadLimits(); // before any field or slider is offered
     await Promise.all([refreshSessions(), refreshDecoders(), pollDriving()]);

@@ -3,9 +3,13 @@
 
 import { followJob, post } from "./api.js";
 import { DIRECTIONS, dofLabel, pairAt } from "./dofs.js";
+import { limits, parseNumber, withinLimit } from "./limits.js";
+import { askReason } from "./reason.js";
 import { state, on, decoderPath, setParams } from "./state.js";
 import { settled } from "./tune.js";
 import { $, fmt, guarded, h, progressLine } from "./ui.js";
+import { compare, showVerdicts, verdictBox } from "./verdict.js";
+import { term } from "./words.js";
 
 let proposal = null; // {job, result}: a finished optimisation not yet applied
 
@@ -49,15 +53,45 @@ function renderProposal() {
   const before = metricsOf(result, "before");
   const after = metricsOf(result, "after");
   const kf = metricsOf(result, "before", "kf");
+  const verdicts = before && after ? compare(before, after) : [];
   if (before || after) {
-    for (const [key, title, digits] of [["intended_rmse", "Intended RMSE", 3], ["unintended_rmse", "Unintended RMSE", 3], ["hold_s", "Hold (s)", 2]]) {
+    for (const [key, title, digits, glossary] of [["intended_rmse", "Intended RMSE", 3, "intended"], ["unintended_rmse", "Unintended RMSE", 3, "unintended"], ["hold_s", "Hold (s)", 2, "hold"]]) {
+      const v = verdicts.find((x) => x.metric === key);
       rows.push(h("tr", { class: "metric-row", dataset: { metric: key } },
-        h("th", { scope: "row", colspan: 2 }, title),
-        h("td", { class: "num", colspan: 2 }, `${fmt(before && before[key], digits)} → ${fmt(after && after[key], digits)}`),
+        h("th", { scope: "row", colspan: 2 }, term(glossary, title)),
+        h("td", { class: `num${v ? ` verdict-cell ${v.verdict}` : ""}`, colspan: 2 }, `${fmt(before && before[key], digits)} → ${fmt(after && after[key], digits)}`),
         h("td", { class: "muted", colspan: 2 }, kf && kf !== before ? `plain KF ${fmt(kf[key], digits)}` : "")));
     }
   }
+  const stages = result.stages || null;
+  if (stages) {
+    state.params.dofs.forEach((dof, d) => {
+      const latch = stages.latch ? stages.latch[d] : undefined;
+      const competition = stages.competition ? stages.competition[d] : undefined;
+      const text = [
+        latch !== undefined ? `latching filter ${latch === null ? "off" : `C ${fmt(latch, 3)}`}` : "",
+        competition !== undefined ? `competition ${fmt(competition, 3)}` : "",
+      ].filter(Boolean).join(", ");
+      rows.push(h("tr", { class: "stage-row", dataset: { dof: dof.name } },
+        h("th", { scope: "row", colspan: 2 }, `${dofLabel(dof.name).title}: stages`),
+        h("td", { colspan: 4 }, text)));
+    });
+  }
   body.replaceChildren(...rows);
+  // In words and colour: what the proposal does against what is in use, and against the KF.
+  showVerdicts("optimise-verdict", [
+    verdicts.length ? verdictBox("Proposed parameters against the parameters in use", verdicts, { id: "optimise-verdict-current" }) : null,
+    after && kf && kf !== before ? verdictBox("Proposed parameters against the plain KF", compare(kf, after), { id: "optimise-verdict-kf" }) : null,
+  ]);
+  const parts = [`${result.objective_kind || "pooled"} objective`, `intended weight ${fmt(result.intended_weight, 3)}`];
+  const c = result.constraint;
+  if (c) {
+    const limit = `intended within +${fmt(100 * c.max_intended_increase, 1)} % of the plain KF`;
+    parts.push(`${limit}: ${c.met ? "met" : "not met"} on the tuning trials (${fmt(100 * c.intended_change, 1)} %)` +
+      (c.met_on_scored === undefined || c.intended_change_on_scored === null ? "" :
+        `, ${c.met_on_scored ? "met" : "not met"} on the test trials (${fmt(100 * c.intended_change_on_scored, 1)} %)`));
+  }
+  $("#optimise-summary").textContent = parts.join("; ");
   const caption = $("#optimise-table caption");
   const took = Number.isFinite(result.timing_s) ? ` in ${result.timing_s.toFixed(2)} s` : "";
   caption.textContent = `Before and after optimisation (${result.mode || "per_dof"}${took})`;
@@ -67,15 +101,30 @@ function renderProposal() {
 async function optimise(button) {
   const bar = progressLine("optimise");
   const mode = document.querySelector('input[name="optimise-mode"]:checked').value;
+  const objective = document.querySelector('input[name="optimise-objective"]:checked').value;
+  const stages = [...document.querySelectorAll('input[name="optimise-stage"]:checked')].map((el) => el.value);
   await guarded(button, "optimise-error", async () => {
     if (!state.decoderId) throw new Error("Train or pick a decoder first.");
+    const typed = $("#optimise-max-increase").value.trim();
+    let maxIncrease = null;
+    if (typed) {
+      const percent = parseNumber(typed);
+      const limit = limits.optimize && limits.optimize.max_intended_increase;
+      if (!Number.isFinite(percent) || (limit && !withinLimit(percent / 100, limit))) {
+        throw new Error(`Intended movement limit: enter a percentage from 0${limit ? ` to ${100 * limit.max}` : ""} (you typed ${typed}), or leave it empty.`);
+      }
+      maxIncrease = percent / 100;
+    }
+    if (stages.length && mode !== "per_dof") throw new Error("Output stages are tuned per DOF: choose the per DOF mode.");
     proposal = null;
     renderProposal();
     bar.show(0, "queued");
     try {
       await settled();
       const protocol = $("#optimise-protocol").value;
-      const job = await post(decoderPath("/optimize"), protocol ? { mode, protocol } : { mode });
+      const request = { mode, objective, stages, max_intended_increase: maxIncrease };
+      if (protocol) request.protocol = protocol;
+      const job = await post(decoderPath("/optimize"), request);
       const done = await followJob(job, (j) => bar.show(j.progress ?? 0, j.message || j.state));
       const result = done.result;
       if (!result || !result.thresholds) throw new Error("The optimisation finished without thresholds in its result.");
@@ -88,10 +137,15 @@ async function optimise(button) {
 }
 
 /** Apply a finished optimisation job's result, or one point of a frontier job, as a new
- * parameter version (POST .../params/apply; audited with source "optimiser"). */
-export async function applyJobResult(jobId, point = undefined) {
+ * parameter version (POST .../params/apply; audited with source "optimiser" and the reason
+ * the clinician confirms, prefilled with `label`). Resolves null when cancelled. */
+export async function applyJobResult(jobId, point = undefined, label = undefined) {
+  const what = label || (point === undefined ? `optimisation job ${jobId}` : `frontier point ${point + 1} of job ${jobId}`);
+  const reason = await askReason("Apply to the hand", `apply ${what}`,
+    "The new thresholds and gains drive the hand at once.");
+  if (!reason) return null;
   await settled();
-  const body = point === undefined ? { job: jobId } : { job: jobId, point };
+  const body = point === undefined ? { job: jobId, reason } : { job: jobId, point, reason };
   const answer = await post(decoderPath("/params/apply"), body);
   if (answer && answer.dofs) setParams(answer, "apply");
   return answer;
@@ -100,7 +154,9 @@ export async function applyJobResult(jobId, point = undefined) {
 async function apply(button) {
   await guarded(button, "optimise-error", async () => {
     if (!proposal) return;
-    await applyJobResult(proposal.job.id);
+    const mode = proposal.result && proposal.result.mode ? ` (${proposal.result.mode})` : "";
+    const answer = await applyJobResult(proposal.job.id, undefined, `optimisation job ${proposal.job.id}${mode}`);
+    if (!answer) return; // cancelled: the proposal stays
     proposal = null;
     renderProposal();
   });

@@ -1,7 +1,9 @@
 // Sessions view: upload (with progress), simulate a demo participant, list, preview, delete.
 
-import { del, followJob, get, post, upload } from "./api.js";
+import { del, followJob, get, patch, post, upload } from "./api.js";
 import { COLORS, CONFIG, axisRef, plotly, stackedLayout } from "./charts.js";
+import { limits, readField } from "./limits.js";
+import { askReason } from "./reason.js";
 import { state, on, refreshSessions, refreshDecoders, selectDecoder } from "./state.js";
 import { $, clearError, confirmAction, fmtDuration, fmtTime, guarded, h, progressLine, showError } from "./ui.js";
 
@@ -12,6 +14,10 @@ export function sessionFacts(s) {
   return {
     participant: s.participant ?? meta.participant ?? "—",
     date: s.date ?? meta.date ?? s.created_at ?? s.created ?? null,
+    recorded: s.date ?? meta.date ?? null,
+    created: s.created ?? s.created_at ?? null,
+    source: s.source ?? null,
+    notes: s.notes ?? null,
     counts: typeof counts === "object" ? counts : {},
     channels: s.n_channels ?? Object.values(counts).reduce((a, b) => a + Number(b || 0), 0),
     trials: s.n_trials ?? s.trials ?? "—",
@@ -22,9 +28,17 @@ export function sessionFacts(s) {
 
 export function sessionLabel(s) {
   const f = sessionFacts(s);
-  const date = f.date ? fmtTime(f.date).slice(0, 10) : "";
-  return `${f.participant}${date ? ` · ${date}` : ""} · ${f.trials} trials (${String(s.id).slice(0, 8)})`;
+  const when = f.created ? fmtTime(f.created).slice(0, 16) : f.date ? fmtTime(f.date).slice(0, 10) : "";
+  return `${f.participant}${when ? ` · ${when}` : ""} · ${f.trials} trials${f.source ? ` · ${f.source}` : ""} (${String(s.id)})`;
 }
+
+const SOURCES = {
+  upload: "uploaded session file",
+  simulate: "simulated on this page",
+  demo: "demo participant (handtune demo or serve --demo)",
+  import: "imported .mat or NinaPro file",
+  recording: "raw recording, features computed here",
+};
 
 function channelText(counts) {
   const parts = Object.entries(counts)
@@ -42,21 +56,69 @@ function renderTable() {
     const row = h(
       "tr",
       { dataset: { session: s.id } },
-      h("td", {}, f.participant, f.name ? h("span", { class: "muted small" }, ` ${f.name}`) : null),
-      h("td", {}, f.date ? fmtTime(f.date) : "—"),
+      h("td", {}, h("strong", {}, f.participant), f.name ? h("span", { class: "muted small" }, ` ${f.name}`) : null,
+        h("div", { class: "session-id" }, s.id)),
+      h("td", { class: "nowrap" }, f.created ? fmtTime(f.created).slice(0, 16) : "—"),
+      h("td", {}, f.source ? h("span", { class: "source-pill", dataset: { source: f.source }, title: SOURCES[f.source] || f.source }, f.source) : "—"),
+      h("td", { class: "nowrap" }, f.recorded ? fmtTime(f.recorded).slice(0, 16) : "—"),
       h("td", {}, channelText(f.counts)),
       h("td", { class: "num" }, f.trials),
       h("td", { class: "num" }, f.duration !== null ? fmtDuration(f.duration) : "—"),
+      h("td", { class: "notes" }, f.notes || h("span", { class: "muted" }, "—")),
       h(
         "td",
         { class: "row-actions" },
         h("button", { type: "button", class: "secondary small", onclick: () => preview(s), "aria-label": `Preview session of ${f.participant}` }, "Preview"),
         h("button", { type: "button", class: "small", onclick: () => trainFrom(s), "aria-label": `Train a decoder on the session of ${f.participant}` }, "Train…"),
+        h("button", { type: "button", class: "secondary small needs-clinician", onclick: () => editRow(s), "aria-label": `Edit participant and notes of session ${s.id}` }, "Edit"),
         h("button", { type: "button", class: "danger small", onclick: (ev) => remove(s, ev.currentTarget), "aria-label": `Delete session of ${f.participant}` }, "Delete"),
       ),
     );
     body.append(row);
   }
+}
+
+/** An inline form under the session's row: participant and notes (PATCH, audited, with a reason). */
+function editRow(s) {
+  const body = $("#sessions-table tbody");
+  const row = body.querySelector(`tr[data-session="${CSS.escape(s.id)}"]`);
+  if (!row) return;
+  const open = body.querySelector("tr.session-edit-row");
+  if (open) {
+    open.previousElementSibling && open.previousElementSibling.classList.remove("editing");
+    open.remove();
+    if (open.dataset.session === s.id) return;
+  }
+  const f = sessionFacts(s);
+  const lengths = limits.session || {};
+  const id = `session-edit-${s.id}`;
+  const participant = h("input", { type: "text", id: `${id}-participant`, value: f.participant === "—" ? "" : f.participant,
+    maxlength: lengths.participant ? lengths.participant.max_length : 120 });
+  const notes = h("textarea", { id: `${id}-notes`, maxlength: lengths.notes ? lengths.notes.max_length : 2000, rows: 3 });
+  notes.value = f.notes || "";
+  const error = h("p", { class: "error", id: `${id}-error`, role: "alert", hidden: true });
+  const save = h("button", { type: "submit", class: "small" }, "Save");
+  const cancel = h("button", { type: "button", class: "secondary small", onclick: () => { row.classList.remove("editing"); form.closest("tr").remove(); } }, "Cancel");
+  const form = h("form", { class: "session-edit", novalidate: true, "aria-label": `Participant and notes of session ${s.id}` },
+    h("label", { for: participant.id }, "Participant"), participant,
+    h("label", { for: notes.id }, "Notes"), notes,
+    h("span", {}), h("div", { class: "actions" }, save, cancel), h("span", {}), error);
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const tooLong = [[participant, "Participant", lengths.participant], [notes, "Notes", lengths.notes]]
+      .find(([el, , limit]) => limit && el.value.trim().length > limit.max_length);
+    if (tooLong) return showError(error, new Error(`${tooLong[1]}: at most ${tooLong[2].max_length} characters (you typed ${tooLong[0].value.trim().length}).`));
+    const reason = await askReason("Why change this session?", "name the session", "Recorded in the audit log with the old and new values.");
+    if (!reason) return;
+    await guarded(save, error, async () => {
+      await patch(`/api/sessions/${encodeURIComponent(s.id)}`, { participant: participant.value.trim(), notes: notes.value.trim(), reason });
+      await refreshSessions();
+    });
+  });
+  const editor = h("tr", { class: "session-edit-row", dataset: { session: s.id } }, h("td", { colspan: 9 }, form));
+  row.classList.add("editing");
+  row.after(editor);
+  participant.focus();
 }
 
 function trainFrom(s) {

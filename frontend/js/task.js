@@ -5,6 +5,8 @@ import { get, post } from "./api.js";
 import { readField } from "./limits.js";
 import { sessionById, state } from "./state.js";
 import { $, fmt, guarded, h, progressLine, showError } from "./ui.js";
+import { compare, showVerdicts, verdictBox } from "./verdict.js";
+import { term } from "./words.js";
 
 const TITLES = { kf: "plain KF", current: "current parameters", mkf: "default MKF" };
 
@@ -65,13 +67,71 @@ function renderScores(report) {
   const summary = summarise(report);
   const rows = Object.entries(summary).map(([cond, m]) =>
     h("tr", { dataset: { condition: cond } },
-      h("th", { scope: "row" }, TITLES[cond] || cond),
+      h("th", { scope: "row" }, cond === "kf" || cond === "mkf" ? term(cond, TITLES[cond]) : TITLES[cond] || cond),
       h("td", { class: "num" }, m.n ?? m.trials ?? m.n_trials ?? "—"),
       h("td", { class: "num" }, fmt(m.intended_rmse)),
       h("td", { class: "num" }, fmt(m.unintended_rmse)),
       h("td", { class: "num" }, fmt(m.hold_s, 2))));
   $("#task-table tbody").replaceChildren(...rows);
   table.hidden = rows.length === 0;
+  renderStatistics(report);
+}
+
+const NAMES = { kf: "plain KF", mkf: "default MKF", current: "current parameters" };
+const conditionName = (c) => NAMES[c] || (/^v\d+$/.test(c) ? `parameter version ${c.slice(1)}` : c);
+
+/** The server's statistics (result.statistics): one verdict box per pair of conditions. */
+function renderStatistics(report) {
+  const box = $("#task-stats");
+  const result = report.result || {};
+  const stats = result.statistics;
+  if (!stats) {
+    box.hidden = true;
+    return;
+  }
+  const pairs = new Map();
+  for (const v of stats.verdicts || []) {
+    const key = `${v.a}|${v.b}`;
+    if (!pairs.has(key)) pairs.set(key, []);
+    pairs.get(key).push({
+      ...v,
+      name: { intended_rmse: "intended movement", unintended_rmse: "cross-talk", hold_s: "hold time" }[v.metric],
+      glossary: { intended_rmse: "intended", unintended_rmse: "crosstalk", hold_s: "hold" }[v.metric],
+    });
+  }
+  showVerdicts("task-verdict", [...pairs.entries()].map(([key, verdicts]) => {
+    const [a, b] = key.split("|");
+    return verdictBox(`In the task: ${conditionName(b)} against the ${conditionName(a)}`, verdicts, {
+      id: `task-verdict-${a}-${b}`,
+      note: "\u201cbetter\u201d or \u201cworse\u201d only where the difference is significant (p < 0.05 after the adjustment); otherwise \u201cno clear difference\u201d.",
+    });
+  }));
+  $("#task-method").replaceChildren("Statistics, as in the paper: outliers removed, ", term("kruskal"),
+    " over the conditions, then ", term("ranksum"), " per pair; ", term("pvalue"), " values adjusted by Dunn–Šidák.");
+  $("#task-csv").href = `/api/live/task/${encodeURIComponent(report.id)}/csv`;
+  $("#task-csv").setAttribute("download", `task-${report.id}.csv`);
+  box.hidden = false;
+  interpret(report).catch(() => { /* the offline score is a bonus: no error for it */ });
+}
+
+/** When the task contradicts the offline score (current against the plain KF), say so and why. */
+async function interpret(report) {
+  const note = $("#task-interpretation");
+  note.hidden = true;
+  const stats = report.result.statistics;
+  const inTask = (stats.verdicts || []).filter((v) => v.a === "kf" && v.b === "current" && v.significant);
+  if (!inTask.length || !report.decoder) return;
+  const offline = await get(`/api/decoders/${encodeURIComponent(report.decoder)}/evaluation?params=current&max_points=10`);
+  const off = Object.fromEntries(compare(offline.kf, offline.current).map((v) => [v.metric, v]));
+  const clash = inTask.filter((v) => {
+    const o = off[v.metric];
+    return o && (o.verdict === "better" || o.verdict === "worse") && o.verdict !== v.verdict;
+  });
+  if (!clash.length) return;
+  note.textContent = `The task disagrees with the offline score of the current parameters against the plain KF on ${clash.map((v) => `${off[v.metric].name} (offline ${off[v.metric].verdict}, in the task ${v.verdict})`).join("; ")}. ` +
+    "Offline, recorded trials are replayed and the participant cannot react to the hand; in the task the participant sees the hand and corrects. " +
+    "For what the participant will live with, trust the task; where intended movement suffers, try a smaller threshold or a larger gain, or another point of the trade-off.";
+  note.hidden = false;
 }
 
 async function run(button) {
@@ -79,6 +139,7 @@ async function run(button) {
   await guarded(button, "task-error", async () => {
     const body = readForm();
     $("#task-table").hidden = true;
+    $("#task-stats").hidden = true;
     bar.show(0, "starting");
     try {
       let report = await post("/api/live/task", body);

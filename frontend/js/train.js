@@ -1,8 +1,9 @@
 // Train view: channels and seed, a training job with progress, the resulting decoder's lag and
-// selected channels by kind; export, import { readField } from "./limits.js";
-import and delete of decoders.
+// selected channels by kind; export, import and delete of decoders.
 
 import { api, del, followJob, post } from "./api.js";
+import { readField } from "./limits.js";
+import { askReason } from "./reason.js";
 import { sessionLabel } from "./sessions.js";
 import { state, on, refreshDecoders, selectDecoder } from "./state.js";
 import { $, clearError, confirmAction, fmt, fmtTime, guarded, h, progressLine, showError } from "./ui.js";
@@ -64,7 +65,7 @@ function renderDecoder() {
     ["Decoder", String(d.id)],
     ["Lag", f.lagSamples !== null ? `${f.lagSamples} samples (${fmt(f.lagMs, 0)} ms)` : "—"],
     ["Selected channels", `${f.nChannels} — ${kinds}`],
-    ["Trials", f.nTrain !== undefined ? `${f.nTrain} train, ${f.nTest} test` : "—"],
+    ["Trials", f.nTrain !== undefined ? `${f.nTrain} train, ${f.nTest ?? "no"} test${f.nTest === undefined || f.nTest === null ? " (its session is not here)" : ""}` : "—"],
     ["Timings", timings],
   ];
   list.replaceChildren(...rows.flatMap(([k, v]) => [h("dt", {}, k), h("dd", { dataset: { fact: k.toLowerCase().replace(/ /g, "-") } }, v)]));
@@ -117,8 +118,11 @@ function setupDecoderActions() {
     $("#import-status").textContent = "";
     const file = $("#import-file").files[0];
     if (!file) return showError("import-error", new Error("Choose a decoder JSON file first."));
+    const reason = await askReason("Reason for the import", `import decoder from ${file.name}`,
+      "Its thresholds and gains can drive the hand.");
+    if (!reason) return;
     await guarded($("#import-button"), "import-error", async () => {
-      const decoder = await api("POST", "/api/decoders/import", { rawJson: await file.text() });
+      const decoder = await api("POST", `/api/decoders/import?reason=${encodeURIComponent(reason)}`, { rawJson: await file.text() });
       $("#import-status").textContent = `Imported decoder ${decoder.id}.`;
       await refreshDecoders();
       await selectDecoder(decoder.id);

@@ -6,6 +6,7 @@
 import { get, patch, post } from "./api.js";
 import { BOUNDS, DIRECTIONS, FIELDS, dofLabel } from "./dofs.js";
 import { describeLimit, limits, markField, parseNumber, withinLimit } from "./limits.js";
+import { NoReason, askReason, sessionReason, startEditing } from "./reason.js";
 import { state, on, decoderPath, setParams, reloadParams } from "./state.js";
 import { $, clearError, confirmAction, guarded, h, showError } from "./ui.js";
 
@@ -82,7 +83,7 @@ function dofRow(dof) {
     type: "checkbox", role: "switch", id: `enabled-${name}`, dataset: { dof: name },
     onchange: (ev) => schedule(name, { enabled: ev.currentTarget.checked }, 0),
   });
-  const modes = ["position", "velocity"].map((mode) =>
+  const modes = ((limits.params && limits.params.modes) || ["position", "velocity"]).map((mode) =>
     h("label", { class: "seg" },
       h("input", {
         type: "radio", name: modeName, value: mode, id: `mode-${name}-${mode}`,
@@ -127,7 +128,7 @@ function fillRow(dof) {
     }
   }
   document.getElementById(`enabled-${dof.name}`).checked = Boolean(dof.enabled);
-  const radio = document.getElementById(`mode-${dof.name}-${dof.mode === "velocity" ? "velocity" : "position"}`);
+  const radio = document.getElementById(`mode-${dof.name}-${dof.mode}`) || document.getElementById(`mode-${dof.name}-position`);
   if (radio) radio.checked = true;
 }
 
@@ -178,7 +179,13 @@ async function flush(dofName) {
   q.pending = {};
   const decoder = state.decoderId;
   const errorId = `dof-${dofName}-error`;
-  q.inflight = patch(decoderPath(`/params/${encodeURIComponent(dofName)}`), body)
+  const path = decoderPath(`/params/${encodeURIComponent(dofName)}`);
+  // Every PATCH carries this editing session's reason (the prefilled field, issue 15).
+  q.inflight = sessionReason(decoder)
+    .then((reason) => {
+      if (!reason) throw new NoReason();
+      return patch(path, { ...body, reason });
+    })
     .then((answer) => {
       clearError(errorId);
       if (decoder !== state.decoderId) return;
@@ -217,12 +224,14 @@ export async function settled() {
 async function resetDefaults(button) {
   const ok = await confirmAction("Reset to defaults?", "Every DOF goes back to the trained defaults (threshold 0.2, gain 1; uncued directions off). The change is recorded and can be reverted.", "Reset");
   if (!ok) return;
+  const reason = await askReason("Reason for the reset", "reset to defaults", "The hand uses the trained defaults at once.");
+  if (!reason) return;
   await guarded(button, "tune-error", async () => {
     await settled();
     const history = await get(decoderPath("/params/history"));
     const versions = (Array.isArray(history) ? history : history.versions || []).map((v) => Number(v.version)).filter(Number.isFinite);
     if (!versions.length) throw new Error("No parameter history to reset to.");
-    const answer = await post(decoderPath("/params/revert"), { version: Math.min(...versions), reason: "reset to defaults" });
+    const answer = await post(decoderPath("/params/revert"), { version: Math.min(...versions), reason });
     if (answer && answer.dofs) setParams(answer, "reset");
     else await reloadParams("reset");
   });
@@ -230,5 +239,6 @@ async function resetDefaults(button) {
 
 export function setupTune() {
   on("params", render);
+  on("decoder", () => startEditing(state.decoderId));
   $("#reset-defaults").addEventListener("click", (ev) => resetDefaults(ev.currentTarget));
 }

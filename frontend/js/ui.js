@@ -42,7 +42,7 @@ export function showGlobalError(err) {
   const el = document.getElementById("global-error");
   const text = err && err.detail ? err.detail : String(err && err.message ? err.message : err);
   el.textContent = err && err.status === 401
-    ? `Not signed in: open the address that \`handtune serve\` printed (it ends in ?token=…). The server said: ${text}`
+    ? `Not signed in: sign in with your username and password, or open the address that \`handtune serve\` printed (it ends in ?token=…). The server said: ${text}`
     : text;
   el.hidden = false;
 }

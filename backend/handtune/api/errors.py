@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 import re
+import sqlite3
 from collections.abc import Sequence
 from typing import Any
 
@@ -14,7 +16,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..errors import Refused
 from ..params import ParamsError
-from ..session import SessionError
+from ..session import SessionError, TooLarge
 from ..store import Busy, NotFound, StaleVersion
 from .text import is_json
 
@@ -27,15 +29,20 @@ CODES = {
     404: "not_found",
     405: "method_not_allowed",
     406: "not_acceptable",
+    408: "request_timeout",
     409: "conflict",
     411: "length_required",
     412: "precondition_failed",
     413: "payload_too_large",
     415: "unsupported_media_type",
     422: "invalid",
+    423: "locked",
     428: "precondition_required",
+    429: "too_many_requests",
     500: "internal_error",
+    502: "bad_gateway",
     503: "unavailable",
+    507: "insufficient_storage",
 }
 
 ERROR_SCHEMA = {
@@ -54,6 +61,21 @@ class ApiError(Exception):
         self.status, self.detail = status, detail
         self.code = code or CODES.get(status, "error")
         self.headers = headers
+
+
+def out_of_space(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk (or quota) is full: ``ENOSPC``/``EDQUOT`` from a write,
+    or SQLite's "database or disk is full"."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    return isinstance(exc, sqlite3.OperationalError) and "disk is full" in str(exc)
+
+
+def storage_full(exc: BaseException, where: str = "server") -> ApiError:
+    """507: the server is out of disk space (never the client's fault)."""
+    why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    return ApiError(507, f"{where}: the server is out of disk space ({why}); nothing was "
+                         "stored. Free space on the server's data disk and try again.")
 
 
 def error_response(status: int, detail: str, code: str | None = None,
@@ -130,6 +152,9 @@ def install_handlers(app: FastAPI) -> None:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"{request.url.path}: no such resource"
+        if exc.status_code == 400 and detail == "There was an error parsing the body":
+            detail = ("body: could not be parsed (JSON must be UTF-8 text; a form must be "
+                      "well-formed)")
         headers = getattr(exc, "headers", None)
         if exc.status_code == 405:
             allowed = allowed_methods(request)
@@ -171,9 +196,35 @@ def install_handlers(app: FastAPI) -> None:
     async def _params(request: Request, exc: ParamsError) -> JSONResponse:
         return error_response(422, str(exc))
 
+    @app.exception_handler(TooLarge)
+    async def _too_large(request: Request, exc: TooLarge) -> JSONResponse:
+        return error_response(413, str(exc))
+
+    @app.exception_handler(OSError)
+    async def _os_error(request: Request, exc: OSError) -> JSONResponse:
+        if out_of_space(exc):
+            log.error("%s %s: out of disk space: %s", request.method, request.url.path, exc)
+            error = storage_full(exc, f"{request.method} {request.url.path}")
+            return error_response(error.status, error.detail)
+        return _internal_response(request, exc)
+
+    @app.exception_handler(sqlite3.OperationalError)
+    async def _sqlite_error(request: Request, exc: sqlite3.OperationalError) -> JSONResponse:
+        if out_of_space(exc):
+            log.error("%s %s: database full: %s", request.method, request.url.path, exc)
+            error = storage_full(exc, f"{request.method} {request.url.path}")
+            return error_response(error.status, error.detail)
+        return _internal_response(request, exc)
+
     @app.exception_handler(SessionError)
     async def _session(request: Request, exc: SessionError) -> JSONResponse:
         return error_response(422, str(exc))
+
+    def _internal_response(request: Request, exc: Exception) -> JSONResponse:
+        log.error("unhandled error in %s %s", request.method, request.url.path, exc_info=exc)
+        return error_response(
+            500, f"{request.method} {request.url.path}: {type(exc).__name__}: {exc}"
+        )
 
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception) -> JSONResponse:

@@ -22,6 +22,7 @@ from typing import Any
 
 from ..store import Store
 from . import work
+from .errors import ApiError, out_of_space
 
 log = logging.getLogger(__name__)
 
@@ -37,8 +38,10 @@ class JobRunner:
     ``start`` and ``stop`` belong to the app's lifespan."""
 
     def __init__(self, store: Store, *, workers: int = 2, executor: str = "process",
-                 quick_workers: int = 1):
+                 quick_workers: int = 1, max_quick_calls: int | None = None):
         self.store = store
+        self.max_quick_calls = max_quick_calls  # quick calls waiting or running; None: any
+        self._quick_calls = 0
         self.workers = workers
         self.quick_workers = quick_workers
         self.kind = executor
@@ -77,7 +80,8 @@ class JobRunner:
         if self.kind == "process":
             return cf.ProcessPoolExecutor(
                 workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=work.init_worker, initargs=(self._queue,),
+                # the workers watch this process and end with it, however it ends
+                initializer=work.init_worker, initargs=(self._queue, os.getpid()),
             )
         return cf.ThreadPoolExecutor(workers, thread_name_prefix=name)
 
@@ -170,8 +174,17 @@ class JobRunner:
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Await ``fn(*args)`` run in the quick pool (an evaluation, a simulation, an import),
-        not behind the jobs."""
-        return await asyncio.wrap_future(self._submit(fn, *args, quick=True))
+        not behind the jobs. Beyond ``max_quick_calls`` waiting or running: 429."""
+        if self.max_quick_calls is not None and self._quick_calls >= self.max_quick_calls:
+            raise ApiError(429, f"worker pool: {self._quick_calls} imports, simulations and "
+                                "evaluations are waiting or running, the most this server "
+                                "queues (settings.max_quick_calls); try again shortly",
+                           headers={"Retry-After": "5"})
+        self._quick_calls += 1
+        try:
+            return await asyncio.wrap_future(self._submit(fn, *args, quick=True))
+        finally:
+            self._quick_calls -= 1
 
     def _read_progress(self) -> None:
         while True:
@@ -200,6 +213,8 @@ def describe(exc: BaseException) -> str:
         return "the worker process died (killed or out of memory); nothing was stored"
     if isinstance(exc, cf.CancelledError):
         return "cancelled by a shutdown"
+    if out_of_space(exc):
+        return f"the server is out of disk space ({exc}); nothing was stored"
     if isinstance(exc, ValueError):
         return str(exc)
     return f"{type(exc).__name__}: {exc}"

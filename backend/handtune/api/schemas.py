@@ -7,13 +7,30 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from ..params import GAIN_MAX, MODES, THRESHOLD_MAX
+from ..decoder.stages import COMPETITION_MAX, LATCH_MAX
+from ..evaluate.optimize import DEFAULT_OBJECTIVE, OBJECTIVES, STAGES
+from ..params import DEFAULT_LEAK, GAIN_MAX, LEAK_MAX, MODES, THRESHOLD_MAX
 
 Threshold = Annotated[float, Field(ge=0.0, lt=THRESHOLD_MAX, allow_inf_nan=False,
                                    description=f"in [0, {THRESHOLD_MAX})")]
 Gain = Annotated[float, Field(ge=0.0, le=GAIN_MAX, allow_inf_nan=False,
                               description=f"in [0, {GAIN_MAX}]")]
 Mode = Literal[MODES]  # type: ignore[valid-type]
+Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
+Stage = Literal[STAGES]  # type: ignore[valid-type]
+Latch = Annotated[float | None, Field(gt=0.0, le=LATCH_MAX, allow_inf_nan=False, description=(
+    f"the latching filter's C in (0, {LATCH_MAX:g}]; null: off"))]
+Competition = Annotated[float, Field(ge=0.0, le=COMPETITION_MAX, allow_inf_nan=False,
+                                     description=f"DOF competition c in [0, {COMPETITION_MAX}]")]
+Leak = Annotated[float, Field(ge=0.0, le=LEAK_MAX, allow_inf_nan=False,
+                              description=f"the leaky mode's leak in [0, {LEAK_MAX}] per second")]
+Lock = Annotated[float | None, Field(ge=-1.0, le=1.0, allow_inf_nan=False, description=(
+    "the command position the DOF is locked at; null: not locked"))]
+Link = Annotated[str | None, Field(max_length=64, description=(
+    "the DOF whose command this one follows; null: none"))]
+MaxIncrease = Annotated[float | None, Field(ge=0.0, le=10.0, allow_inf_nan=False, description=(
+    "search the intended weight for the largest unintended cut whose intended RMSE stays "
+    "within (1 + X) x the KF's on the tuning trials; null: no constraint"))]
 Reason = Annotated[str | None, Field(max_length=500, description="why, for the audit log")]
 
 
@@ -41,6 +58,11 @@ class DofParams(Strict):
     gain: GainPair
     mode: Mode = "position"
     enabled: bool = True
+    latch: Latch = None
+    competition: Competition = 0.0
+    leak: Leak = DEFAULT_LEAK
+    lock: Lock = None
+    link: Link = None
 
 
 class Params(BaseModel):
@@ -70,9 +92,15 @@ class DofPatch(Strict):
     gain: GainPatch | None = None
     mode: Mode | None = None
     enabled: bool | None = None
+    latch: Latch = None
+    competition: Competition | None = None
+    leak: Leak | None = None
+    lock: Lock = None
+    link: Link = None
     reason: Reason = None
 
     def changes(self) -> dict[str, Any]:
+        """The fields given; ``latch``, ``lock`` and ``link`` given as null switch off."""
         out: dict[str, Any] = {}
         for key in ("threshold", "gain"):
             pair = getattr(self, key)
@@ -80,8 +108,11 @@ class DofPatch(Strict):
                 values = pair.model_dump(exclude_none=True)
                 if values:
                     out[key] = values
-        for key in ("mode", "enabled"):
+        for key in ("mode", "enabled", "competition", "leak"):
             if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        for key in ("latch", "lock", "link"):
+            if key in self.model_fields_set:
                 out[key] = getattr(self, key)
         return out
 
@@ -138,12 +169,27 @@ class SessionOut(BaseModel):
     rate_hz: float
     duration_s: float
     file: str | None = Field(description="the uploaded file's name (sanitised); None if simulated")
-    source: Literal["upload", "simulate", "demo"]
+    source: Literal["upload", "simulate", "demo", "import", "recording", "recorded"] = Field(
+        description=(
+        "upload: a format-1 session file; import: a .mat or NinaPro file converted; recording: "
+        "a raw recording whose features the server computed; simulate, demo: simulated; "
+        "recorded: a cued recording made here (POST /api/recordings)"))
+    notes: str | None = Field(None, description="the clinician's notes (PATCH to change)")
     size_bytes: int
     fingerprint: str | None = Field(None, description=(
         "Session.fingerprint(): a decoder file's session_fingerprint names this session "
         "(None for sessions stored before it existed)"))
     meta: dict[str, Any]
+
+
+class SessionPatch(Strict):
+    """Change what tells a session apart: who it is (``participant``) and the clinician's
+    ``notes``; a field left out stays, ``""`` or null clears it. Audited."""
+
+    participant: str | None = Field(None, max_length=120,
+                                    description="the participant's name or study code")
+    notes: str | None = Field(None, max_length=2000, description="free text, e.g. the visit")
+    reason: Reason = None
 
 
 class SimulateRequest(Strict):
@@ -170,6 +216,9 @@ class TrainRequest(Strict):
     channels: int = Field(48, ge=1, le=1024)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     protocol: Literal["paper", "nested"] = "paper"
+    parameters_from: str | None = Field(None, max_length=64, description=(
+        "recalibration: start from this decoder's current thresholds, gains, modes and "
+        "stages (DOF by DOF) instead of the defaults"))
 
 
 class Split(BaseModel):
@@ -195,6 +244,10 @@ class DecoderOut(BaseModel):
     timings_s: dict[str, float]
     origin: Literal["trained", "imported"]
     params_version: int | None
+    parameters_from: str | None = Field(None, description="recalibrated: whose parameters "
+                                        "version 1 took")
+    excluded_channels: list[int] | None = Field(None, description="feature columns training "
+                                                "skipped (the session's excluded channels)")
 
 
 class OptimizeRequest(Strict):
@@ -205,12 +258,34 @@ class OptimizeRequest(Strict):
     unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
     apply: bool = Field(False, description="apply the result as a new parameter version")
     reason: Reason = None
+    objective: Objective = Field(DEFAULT_OBJECTIVE, description=(
+        "pooled: the pooled intended and unintended means; per-dof: the mean over DOFs of "
+        "each DOF's intended and unintended means"))
+    stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES), description=(
+        "output stages to tune per DOF (latch, competition)"))
+    max_intended_increase: MaxIncrease = None
+
+    @field_validator("stages")
+    @classmethod
+    def _distinct_stages(cls, stages: list[str]) -> list[str]:
+        if len(set(stages)) != len(stages):
+            raise ValueError("repeated stages")
+        return stages
 
 
 class FrontierRequest(Strict):
     weights: list[Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)]] = Field(
         default_factory=lambda: [0.5, 1.0, 1.5, 2.0, 3.0, 4.0], min_length=1, max_length=16)
     unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+    objective: Objective = DEFAULT_OBJECTIVE
+    stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES))
+
+    @field_validator("stages")
+    @classmethod
+    def _distinct_stages(cls, stages: list[str]) -> list[str]:
+        if len(set(stages)) != len(stages):
+            raise ValueError("repeated stages")
+        return stages
 
     @field_validator("weights")
     @classmethod
@@ -245,6 +320,11 @@ class AuditRow(BaseModel):
     old: Any
     new: Any
     reason: str | None
+    user: str | None = Field(None, description="the signed-in account (None: none acted)")
+    note: str | None = Field(None, description="what the client said about itself "
+                             "(X-Handtune-Actor), never the user")
+    kind: Literal["param", "event"] = Field("param", description=(
+        "'param': a changed parameter leaf; 'event': sign-in, token, account, live, import"))
     prev_hash: str
     hash: str
 
@@ -255,6 +335,44 @@ class AuditCheck(BaseModel):
     first_bad: int | None
 
 
+class AuditProblem(BaseModel):
+    key: str = Field(description="a stable name of the problem, e.g. 'version:dec-x/3:edited'")
+    what: str
+
+
+class AuditHead(BaseModel):
+    """The chain's head, to keep outside the server (print it, add it to a ledger)."""
+
+    seq: int | None
+    time: str | None
+    mac: str | None
+
+
+class AuditStatus(BaseModel):
+    """The full verification of the audit trail (docs/design.md, "Audit trail")."""
+
+    ok: bool
+    state: Literal["ok", "locked"] = Field(description=(
+        "'locked': parameter changes are refused (423) until an admin acknowledges"))
+    checked: str
+    seals: int
+    audit_rows: int
+    versions: int
+    decoders: int
+    head: AuditHead | None
+    key: dict[str, str | None]
+    problems: list[AuditProblem]
+    acknowledged: int = Field(description="problems an admin acknowledged earlier")
+    first_bad: int | None
+    sha256: AuditCheck
+
+
+class AcknowledgeRequest(Strict):
+    reason: str = Field(min_length=1, max_length=500, description="what was found and done")
+    problems: list[str] | None = Field(None, max_length=100000, description=(
+        "the problem keys the admin reviewed; when given and they changed meanwhile, 409"))
+
+
 class Health(BaseModel):
     """Without the token only ``status`` and ``version``; with it also the counts."""
 
@@ -263,3 +381,7 @@ class Health(BaseModel):
     sessions: int | None = Field(None, description="only with the token")
     decoders: int | None = Field(None, description="only with the token")
     jobs_running: int | None = Field(None, description="only with the token")
+    audit: Literal["locked"] | None = Field(None, description=(
+        "present, 'locked', when the audit trail failed verification (at start or at a check "
+        "since) and no admin has acknowledged it: parameter changes are refused meanwhile "
+        "(GET /api/audit/status says what is wrong); absent while it verifies"))

@@ -4,11 +4,13 @@ thread on a free port (tests, benchmarks)."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import re
 import socket
 import threading
 import time
+import urllib.parse
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -21,12 +23,29 @@ from .settings import Settings
 
 class RedactTokens(logging.Filter):
     """Keeps ``?token=...`` out of uvicorn's logs: the access log (``uvicorn.access``) and
-    ``uvicorn.error``, which logs every WebSocket handshake with its path at info."""
+    ``uvicorn.error``, which logs every WebSocket handshake with its path at info. A query key
+    is compared once percent-decoded (``?%74oken=`` is ``?token=`` to the server, so it is
+    redacted too), case-insensitively."""
 
-    _pattern = re.compile(r"token=[^&\s\"']+")
+    _pattern = re.compile(r"(?:^|(?<=[?&;\s]))([^=&;\s\"'?]+)=([^&;\s\"']*)")
+
+    @staticmethod
+    def _sensitive(key: str) -> bool:
+        for _ in range(3):  # %2574oken -> %74oken -> token
+            decoded = urllib.parse.unquote_plus(key)
+            if decoded == key:
+                break
+            key = decoded
+        return key.strip().lower() == "token"
+
+    def _sub(self, match: re.Match[str]) -> str:
+        key = match.group(1)
+        return f"{key}=<redacted>" if self._sensitive(key) else match.group(0)
 
     def _redact(self, value: object) -> object:
-        return self._pattern.sub("token=<redacted>", value) if isinstance(value, str) else value
+        if not isinstance(value, str) or "=" not in value:
+            return value
+        return self._pattern.sub(self._sub, value)
 
     def filter(self, record: logging.LogRecord) -> bool:
         record.msg = self._redact(record.msg)
@@ -52,6 +71,24 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return s.getsockname()[1]
+
+
+def port_problem(host: str, port: int, option: str = "--port") -> str | None:
+    """None when ``host:port`` can be bound (as uvicorn binds it, with SO_REUSEADDR), else
+    one sentence naming the port and the ``option`` that changes it."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+                why = ("is already in use (another handtune serve, or another program)"
+                       if exc.errno == errno.EADDRINUSE else "needs privileges to bind")
+                return (f"port {port} on {host} {why}; start with another one, e.g. "
+                        f"{option} {port + 1 if port < 65535 else 8000}")
+            return f"cannot listen on {host}:{port} ({exc.strerror}); choose another {option}"
+    return None
 
 
 def page_url(settings: Settings) -> str:

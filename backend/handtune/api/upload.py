@@ -1,8 +1,10 @@
 """Streaming multipart upload: the ``file`` field goes to disk chunk by chunk, never whole
-in memory, and the body is cut off once it exceeds the size cap."""
+in memory, and the body is cut off once it exceeds the size cap; an upload that sends nothing
+for ``idle_s`` is dropped (408), a full disk is a 507. On any failure the file is removed."""
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import re
 import unicodedata
@@ -10,9 +12,9 @@ from pathlib import Path
 from typing import IO
 
 from python_multipart.multipart import MultipartParser, parse_options_header
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 
-from .errors import ApiError
+from .errors import ApiError, out_of_space, storage_full
 from .text import ascii_int
 
 MULTIPART_SLACK = 64 * 1024  # boundaries, part headers and small fields around the file
@@ -42,12 +44,14 @@ def _size_error(limit: int) -> ApiError:
 
 
 async def receive_upload(request: Request, dest: Path, *, max_bytes: int,
-                         field: str = "file") -> Upload:
+                         field: str = "file", idle_s: float | None = None) -> Upload:
     """Stream the multipart body of ``request`` and write form field ``field`` to ``dest``.
 
     Raises:
-        ApiError: 415 not multipart, 413 too large (declared or actual), 422 no such field or
-        a malformed body. ``dest`` is removed on any failure.
+        ApiError: 415 not multipart, 413 too large (declared or actual), 422 no such field,
+        an empty file or a malformed or incomplete body, 408 nothing received for ``idle_s``
+        seconds, 400 the client went away mid-body, 507 the disk is full. ``dest`` is
+        removed on any failure.
     """
     content_type, options = parse_options_header(request.headers.get("content-type", ""))
     if content_type != b"multipart/form-data":
@@ -58,8 +62,9 @@ async def receive_upload(request: Request, dest: Path, *, max_bytes: int,
     if not boundary:
         raise ApiError(415, "content-type: multipart/form-data without a boundary")
     declared = request.headers.get("content-length")
+    total: int | None = None
     if declared is not None:
-        size = ascii_int(declared)
+        size = total = ascii_int(declared)
         if size is None:
             raise ApiError(400, f"content-length: not a number: {declared!r}")
         if size > max_bytes + MULTIPART_SLACK:
@@ -123,24 +128,55 @@ async def receive_upload(request: Request, dest: Path, *, max_bytes: int,
         "on_headers_finished": on_headers_finished, "on_part_data": on_part_data,
         "on_part_end": on_part_end, "on_end": on_end,
     })
+    received = 0
+
+    def of_total() -> str:
+        return f"{received} of {total if total is not None else 'an unknown number of'} bytes"
+
     try:
         try:
-            async for chunk in request.stream():
+            stream = request.stream().__aiter__()
+            while True:
+                try:
+                    chunk = await asyncio.wait_for(stream.__anext__(), idle_s)
+                except StopAsyncIteration:
+                    break
+                except TimeoutError:
+                    raise ApiError(408, f"body: nothing received for {idle_s:g} s after "
+                                        f"{of_total()}; the upload was dropped "
+                                        "(settings.upload_idle_s)") from None
                 if chunk:
+                    received += len(chunk)
                     parser.write(chunk)
             parser.finalize()
         except ApiError:
+            raise
+        except ClientDisconnect:
+            raise ApiError(400, f"body: incomplete upload ({of_total()}): the client "
+                                "stopped sending") from None
+        except OSError as exc:
+            if out_of_space(exc):
+                raise storage_full(exc, f"{field}: writing the upload") from None
             raise
         except Exception as exc:  # noqa: BLE001 - the parser's own errors: a malformed body
             raise ApiError(422, f"body: malformed multipart data ({exc})") from None
         finally:
             for f in out:
-                f.close()
+                try:
+                    f.close()
+                except OSError as exc:  # the last buffered bytes did not fit either
+                    if not out_of_space(exc):
+                        raise
+                    raise storage_full(exc, f"{field}: writing the upload") from None
         if not state["found"]:
             raise ApiError(422, f"{field}: missing form field (send the session as "
                                 f"multipart field '{field}')")
         if not state["ended"]:
-            raise ApiError(422, "body: the multipart body ended early (truncated upload)")
+            raise ApiError(422, f"body: incomplete upload ({of_total()}): the multipart body "
+                                "ended before its closing boundary (truncated upload)")
+        if state["size"] == 0:
+            raise ApiError(422, f"{field}: empty file (0 bytes) in "
+                                f"{safe_name(state['filename'])!r}")
     except BaseException:
         dest.unlink(missing_ok=True)
         raise

@@ -9,6 +9,7 @@ from __future__ import annotations
 import collections
 import os
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -31,14 +32,46 @@ DECODER_CACHE = 4
 WORKER_NICENESS = 5  # jobs yield the CPU to the API and the 30 Hz live loop
 
 
-def init_worker(progress_queue: Any) -> None:
-    """Initializer of a worker process: the progress queue, and a lower CPU priority."""
+def init_worker(progress_queue: Any, server_pid: int | None = None) -> None:
+    """Initializer of a worker process: the progress queue, a lower CPU priority, and a
+    watch on the server (``server_pid``): the worker ends the moment the server does, even
+    when the server was killed (``kill -9``) and could not stop it."""
     global _QUEUE
     _QUEUE = progress_queue
     try:
         os.nice(WORKER_NICENESS)
     except OSError:  # not permitted here: run at normal priority
         pass
+    if server_pid is not None:
+        threading.Thread(target=_watch_server, args=(server_pid,), name="server-watch",
+                         daemon=True).start()
+
+
+def _watch_server(server_pid: int, poll_s: float = 0.5) -> None:
+    """Exit when process ``server_pid`` (this worker's parent) is gone.
+
+    A thread rather than ``prctl(PR_SET_PDEATHSIG)``: that signal follows the *thread* that
+    forked the worker, and the pool forks from whichever thread submits, so a worker would be
+    killed when an idle request thread ends. Linux: a pidfd becomes readable when the process
+    exits (no delay); elsewhere the parent pid is polled every ``poll_s``.
+    """
+    import select
+
+    if os.getppid() != server_pid:  # the server died before the worker got here
+        os._exit(0)
+    fd = None
+    if hasattr(os, "pidfd_open"):
+        try:
+            fd = os.pidfd_open(server_pid)
+        except OSError:
+            fd = None
+    if fd is not None:
+        if os.getppid() == server_pid:
+            select.select([fd], [], [])
+        os._exit(0)
+    while os.getppid() == server_pid:
+        time.sleep(poll_s)
+    os._exit(0)
 
 
 def warm_up() -> None:
@@ -99,13 +132,16 @@ def cached_decoder(path: str | Path) -> Decoder:
 
 # -- jobs -----------------------------------------------------------------------------------
 def train(progress: Progress, session_path: str, channels: int, seed: int,
-          protocol: str) -> dict[str, Any]:
-    """:func:`handtune.services.train` on a stored session file."""
+          protocol: str, parameters: list | None = None,
+          parameters_from: str | None = None) -> dict[str, Any]:
+    """:func:`handtune.services.train` on a stored session file (``parameters``: a
+    recalibration's DOF objects of decoder ``parameters_from``)."""
     from .. import services
 
     session = cached_session(session_path)
     progress(0.2, "session loaded")
-    trained = services.train(session, channels=channels, seed=seed, protocol=protocol)
+    trained = services.train(session, channels=channels, seed=seed, protocol=protocol,
+                             parameters=parameters, parameters_from=parameters_from)
     progress(0.9, "decoder fitted")
     return trained
 
@@ -123,25 +159,52 @@ def simulate(progress: Progress, out_path: str, preset: str, seed: int, trials: 
 
 
 def import_session(progress: Progress, path: str, formats: list[str],
-                   out_path: str) -> dict[str, Any]:
+                   out_path: str, limits: dict[str, int | None] | None = None,
+                   ) -> dict[str, Any]:
     """Import an uploaded file with ``handtune.importers`` (trying ``formats`` in order) into a
     format-1 file at ``out_path``; returns its summary. The first format's error is raised
-    when none works."""
+    when none works; a :class:`~handtune.session.TooLarge` at once (another importer would
+    only allocate as much again). ``limits``: ``memory_bytes`` and ``stream_bytes`` of
+    :func:`~handtune.importers.import_file`. A session that cannot train is refused
+    (:func:`~handtune.session.check_trainable`); integer features are stored compactly."""
     from ..importers import import_file
-    from ..session import SessionError
+    from ..session import SessionError, TooLarge, check_trainable
     from ..store import session_summary
 
     errors: list[SessionError] = []
     for fmt in formats:
         try:
-            session = import_file(fmt, path)
+            session = import_file(fmt, path, **(limits or {}))
             break
+        except TooLarge:
+            raise
         except SessionError as exc:
             errors.append(exc)
     else:
         raise errors[0]
-    session.save(out_path)
+    check_trainable(session)
+    session.save(out_path, compact=True)
     return session_summary(session)
+
+
+def validate_upload(progress: Progress, path: str, out_path: str, max_bytes: int,
+                    memory_bytes: int | None) -> dict[str, Any]:
+    """Validate an uploaded format-1 file (in a worker: the server process never holds the
+    arrays): ``{"summary", "path"}``, the path to store. A compressed file is copied
+    uncompressed to ``out_path`` member by member, dtypes kept (so an int array is stored as
+    the int array it is); an uncompressed one is stored as it came."""
+    from ..session import check_trainable, store_uncompressed
+    from ..store import session_summary
+    from ..store.arrays import is_stored
+
+    session = load_session(path, max_bytes=max_bytes, memory_bytes=memory_bytes)
+    check_trainable(session)
+    summary = session_summary(session)
+    del session
+    if is_stored(Path(path)):
+        return {"summary": summary, "path": path}
+    store_uncompressed(path, out_path)
+    return {"summary": summary, "path": out_path}
 
 
 DEMO_SESSION = {"preset": "amputee-emg", "seed": 0, "trials": 4, "hold_s": 5.0}
@@ -156,15 +219,33 @@ def demo(progress: Progress, out_path: str) -> dict[str, Any]:
     return {"summary": summary, **trained}
 
 
+def _stage_arrays(stages: dict[str, Any] | None, n_dofs: int
+                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(latch, competition) arrays of a stages object (JSON form), None where absent."""
+    from ..decoder.stages import latch_array
+
+    stages = stages or {}
+    latch = stages.get("latch")
+    competition = stages.get("competition")
+    return (None if latch is None else latch_array(latch, n_dofs),
+            None if competition is None else np.asarray(competition, dtype=float))
+
+
 def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str,
              protocol: str, seed: int, intended_weight: float, unintended_weight: float,
-             thresholds: list, gains: list) -> dict[str, Any]:
-    """Optimise thresholds and gains (per DOF or uniform) under a protocol; score the
-    ``before`` (the given current parameters) and ``after`` on the test trials.
+             thresholds: list, gains: list, objective: str = "pooled",
+             stages: list[str] | tuple[str, ...] = (),
+             max_intended_increase: float | None = None,
+             current_stages: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Optimise thresholds and gains (per DOF or uniform; with ``stages``, those output
+    stages per DOF too) under a protocol; score the ``before`` (the given current parameters
+    and ``current_stages``) and ``after`` on the test trials.
 
     ``paper``: optimise on the test trials. ``nested``: fit an inner decoder on half of the
     training trials, optimise on the other half, carry the parameters over (directions the
-    inner fit did not see keep the MKF defaults).
+    inner fit did not see keep the MKF defaults). With ``max_intended_increase`` X the
+    intended weight is searched for the largest unintended cut whose intended RMSE is
+    within (1 + X) x the KF's on the tuning trials.
     """
     from ..evaluate import evaluate_decoder, tune_parameters
 
@@ -173,28 +254,49 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
     progress(0.05, "loaded")
     tuned = tune_parameters(decoder, session, protocol, seed=seed, mode=mode,
                             intended_weight=intended_weight,
-                            unintended_weight=unintended_weight,
+                            unintended_weight=unintended_weight, objective=objective,
+                            stages=tuple(stages), max_intended_increase=max_intended_increase,
                             progress=_scaled(progress, 0.05, 0.9))
     result, new_t, new_g = tuned.result, tuned.thresholds, tuned.gains
     extra = {} if tuned.inner_split is None else {"inner_split": tuned.inner_split}
+    d = len(decoder.dof_names_)
+    old_latch, old_competition = _stage_arrays(current_stages, d)
     before = evaluate_decoder(decoder, session, None, np.asarray(thresholds),
-                              np.asarray(gains), traces=False)
-    after = evaluate_decoder(decoder, session, None, new_t, new_g, traces=False)
+                              np.asarray(gains), traces=False, latch=old_latch,
+                              competition=old_competition)
+    # Stages not tuned stay as they are when the result is applied; score them so.
+    new_latch = tuned.latch if tuned.latch is not None else old_latch
+    new_competition = tuned.competition if tuned.competition is not None else old_competition
+    after = evaluate_decoder(decoder, session, None, new_t, new_g, traces=False,
+                             latch=new_latch, competition=new_competition)
     progress(0.98, "scored")
+    constraint = result.constraint
+    if constraint is not None:
+        from ..evaluate.protocol import constraint_report
+
+        scored = constraint_report(max_intended_increase, before["kf"]["intended_rmse"],
+                                   after["current"]["intended_rmse"])
+        constraint = {**constraint, "met_on_scored": scored["met"],
+                      "intended_change_on_scored": scored["intended_change"]}
     return {
         "mode": mode, "protocol": protocol,
-        "intended_weight": intended_weight, "unintended_weight": unintended_weight,
+        "intended_weight": float(result.intended_weight), "unintended_weight": unintended_weight,
         "thresholds": np.asarray(new_t).tolist(), "gains": np.asarray(new_g).tolist(),
         "objective": float(result.objective), "n_evaluations": int(result.n_evaluations),
         "timing_s": float(result.timing_s),
         "before": {"kf": before["kf"], "mkf": before["mkf"], "current": before["current"]},
         "after": after["current"],
+        "objective_kind": result.objective_kind,
+        "stages": tuned.stages,
+        "constraint": constraint,
+        "okf": {"intended_weight": float(result.intended_weight), "constraint": constraint},
         **extra,
     }
 
 
 def frontier(progress: Progress, session_path: str, decoder_path: str, weights: list[float],
-             unintended_weight: float) -> dict[str, Any]:
+             unintended_weight: float, objective: str = "pooled",
+             stages: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
     """The intended / unintended frontier on the decoder's test trials."""
     from ..evaluate import frontier as run_frontier
 
@@ -202,19 +304,26 @@ def frontier(progress: Progress, session_path: str, decoder_path: str, weights: 
     decoder = cached_decoder(decoder_path)
     progress(0.05, "loaded")
     return run_frontier(decoder, session, None, weights=tuple(weights),
-                        unintended_weight=unintended_weight,
-                        progress=_scaled(progress, 0.05, 0.99))
+                        unintended_weight=unintended_weight, objective=objective,
+                        stages=tuple(stages), progress=_scaled(progress, 0.05, 0.99))
 
 
 def evaluate(session_path: str, decoder_path: str, thresholds: list, gains: list,
-             max_points: int) -> dict[str, Any]:
-    """KF / MKF / given-parameter metrics on the test trials, with traces."""
+             max_points: int, stages: dict[str, Any] | None = None,
+             objective: str | None = None,
+             max_intended_increase: float | None = None) -> dict[str, Any]:
+    """KF / MKF / given-parameter metrics on the test trials, with traces (the given
+    parameters with their output ``stages``; ``objective`` and ``max_intended_increase``:
+    see :func:`handtune.evaluate.evaluate_decoder`)."""
     from ..evaluate import evaluate_decoder
 
     session = cached_session(session_path)
     decoder = cached_decoder(decoder_path)
+    latch, competition = _stage_arrays(stages, len(decoder.dof_names_))
     return evaluate_decoder(decoder, session, None, np.asarray(thresholds), np.asarray(gains),
-                            traces=True, max_points=max_points)
+                            traces=True, max_points=max_points, latch=latch,
+                            competition=competition, objective=objective,
+                            max_intended_increase=max_intended_increase)
 
 
 def _scaled(progress: Progress, start: float, stop: float) -> Progress:

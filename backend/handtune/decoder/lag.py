@@ -26,7 +26,7 @@ _BLOCK_ROWS = 512  # rows of the features centred at a time (never a centred cop
 
 def max_lag_samples(rate_hz: float, max_lag_s: float = MAX_LAG_S) -> int:
     """The longest lag searched at ``rate_hz``, in samples (30 at 30 Hz)."""
-    return int(round(max_lag_s * rate_hz))
+    return round(float(max_lag_s) * float(rate_hz))
 
 
 def direct_lag_scores(leading: np.ndarray, following: np.ndarray, max_lag: int) -> np.ndarray:

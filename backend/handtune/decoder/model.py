@@ -14,6 +14,7 @@ from .kalman import KalmanFilter, KalmanStepper
 from .lag import estimate_lag
 from .modify import default_parameters, modify, state_bounds
 from .selection import select_channels
+from .stages import COMPETITION_MAX, latch_array, latch_list
 from .threads import blas_threads, one_blas_thread
 
 DECODER_FORMAT = "handtune-decoder"
@@ -54,6 +55,9 @@ class Decoder:
 
     Args:
         channels: number of channels to keep by Gram-Schmidt selection.
+        exclude: feature columns training skips (e.g. the channels a clinician switched off
+            in the signal check): never selected, left out of the lag estimate too. Their
+            baseline and range are still kept (the decoder takes every column live).
 
     Fitted attributes: ``lag_`` (samples), ``baseline_`` (C,), ``channels_`` (k indices into
     the session's columns, in selection order), ``kf_``, ``cued_`` (D, 2), ``thresholds_`` and
@@ -63,8 +67,9 @@ class Decoder:
     columns), ``rate_hz_``, ``timings_`` (seconds).
     """
 
-    def __init__(self, channels: int = 48):
+    def __init__(self, channels: int = 48, exclude: Any = ()):
         self.channels = channels
+        self.exclude = tuple(sorted({int(c) for c in exclude}))
 
     # -- training ---------------------------------------------------------------------------
     def fit(self, session: Session, train_trials: np.ndarray | None = None) -> Decoder:
@@ -81,9 +86,18 @@ class Decoder:
         if len(trials) == 0 or trials.min() < 0 or trials.max() >= session.n_trials:
             raise ValueError(f"train_trials: expected indices in [0, {session.n_trials})")
         started = time.perf_counter()
+        keep = None
+        if self.exclude:
+            if self.exclude[0] < 0 or self.exclude[-1] >= session.n_channels:
+                raise ValueError(f"exclude: expected columns in [0, {session.n_channels})")
+            keep = np.setdiff1d(np.arange(session.n_channels), self.exclude)
+            if not len(keep):
+                raise ValueError("exclude: every channel is excluded")
         index, _ = training_samples(session, trials)
+        lag_features = session.features[index]
         self.lag_ = estimate_lag(
-            session.kinematics[index], session.features[index], session.rate_hz
+            session.kinematics[index], lag_features if keep is None else lag_features[:, keep],
+            session.rate_hz,
         )
         aligned = session.aligned(self.lag_)
         trials = trials[trials < aligned.n_trials]
@@ -95,8 +109,11 @@ class Decoder:
         self.input_range_ = np.stack([features.min(axis=0), features.max(axis=0)], axis=1)
         features = features - self.baseline_
         lagged = time.perf_counter()
-        self.channels_ = np.asarray(select_channels(kinematics, features, self.channels),
-                                    dtype=np.int64)
+        if keep is None:
+            chosen = select_channels(kinematics, features, self.channels)
+        else:  # selected among the kept columns, indices into all of them
+            chosen = keep[select_channels(kinematics, features[:, keep], self.channels)]
+        self.channels_ = np.asarray(chosen, dtype=np.int64)
         if len(self.channels_) == 0:
             raise ValueError(
                 f"selection: no channel explains any of the cue in the {len(trials)} training "
@@ -107,6 +124,7 @@ class Decoder:
         fitted = time.perf_counter()
         self.cued_ = cued_directions(aligned, trials)
         self.thresholds_, self.gains_ = default_parameters(self.cued_)
+        self.stages_ = None
         self.train_trials_ = trials
         self.session_fingerprint_ = session.fingerprint()
         self.dof_names_ = session.dof_names
@@ -162,6 +180,13 @@ class Decoder:
         self.thresholds_, self.gains_ = thresholds, gains
         return self
 
+    def set_stages(self, stages: dict[str, Any] | None) -> Decoder:
+        """Keep tuned output stages with the decoder file (docs/design.md, "Output stages"):
+        ``{"latch": [C or None per DOF], "competition": [c per DOF]}`` (either optional), or
+        None. Stored and checked only; the live loop takes stages from parameter sets."""
+        self.stages_ = _checked_stages(stages, len(self.dof_names_))
+        return self
+
     # -- persistence ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         self._check_fitted()
@@ -177,12 +202,14 @@ class Decoder:
             "baseline": self.baseline_.tolist(),
             "input_range": None if self.input_range_ is None else self.input_range_.tolist(),
             "selected_channels": [int(c) for c in self.channels_],
+            "excluded_channels": [int(c) for c in self.exclude],
             "train_trials": [int(t) for t in self.train_trials_],
             "cued": self.cued_.tolist(),
             "thresholds": self.thresholds_.tolist(),
             "gains": self.gains_.tolist(),
             "timings_s": dict(self.timings_),
             "session_fingerprint": self.session_fingerprint_,
+            **({} if getattr(self, "stages_", None) is None else {"stages": self.stages_}),
             "kalman": {"A": kf.A_.tolist(), "W": kf.W_.tolist(), "H": kf.H_.tolist(),
                        "Q": kf.Q_.tolist()},
         }
@@ -209,7 +236,10 @@ class Decoder:
         channels = doc.integer("channels", low=1)
         if k > channels:
             raise ValueError(f"decoder: channels: {channels}, but {k} channels are selected")
-        decoder = cls(channels=channels)
+        # Absent in files older than the signal check's channel switches.
+        excluded = (doc.integers("excluded_channels", high=n_channels)
+                    if doc.get("excluded_channels", None) is not None else ())
+        decoder = cls(channels=channels, exclude=excluded)
         decoder.lag_ = doc.integer("lag_samples", low=0, high=MAX_LAG_SAMPLES)
         decoder.rate_hz_ = doc.number("rate_hz", low=1e-3, high=1e6)
         decoder.dof_names_, decoder.channel_kinds_ = dof_names, kinds
@@ -247,6 +277,7 @@ class Decoder:
         thresholds, gains = doc.array("thresholds", (d, 2)), doc.array("gains", (d, 2))
         try:
             decoder.set_parameters(thresholds, gains)  # their ranges
+            decoder.set_stages(doc.get("stages", None))  # absent in files without stages
         except ValueError as exc:
             raise ValueError(f"decoder: {exc}") from None
         return decoder
@@ -260,6 +291,29 @@ class Decoder:
         except RecursionError:
             raise ValueError("decoder: not valid JSON: nested too deeply") from None
         return cls.from_dict(data)
+
+
+def _checked_stages(stages: Any, n_dofs: int) -> dict[str, Any] | None:
+    """Tuned stages in their JSON form, checked; None stays None."""
+    if stages is None:
+        return None
+    if not isinstance(stages, dict) or not set(stages) <= {"latch", "competition"}:
+        raise ValueError("stages: expected an object with latch and/or competition")
+    out: dict[str, Any] = {}
+    if stages.get("latch") is not None:
+        values = stages["latch"]
+        if not isinstance(values, list) or not all(
+                v is None or _finite(v, -np.inf, np.inf) for v in values):
+            raise ValueError("stages: latch: expected a list of numbers or null")
+        out["latch"] = latch_list(latch_array(values, n_dofs))
+    if stages.get("competition") is not None:
+        values = stages["competition"]
+        if not isinstance(values, list) or len(values) != n_dofs or not all(
+                _finite(v, 0.0, COMPETITION_MAX) for v in values):
+            raise ValueError(f"stages: competition: expected {n_dofs} numbers in "
+                             f"[0, {COMPETITION_MAX}]")
+        out["competition"] = [float(v) for v in values]
+    return out
 
 
 def _finite(value: Any, low: float, high: float) -> bool:

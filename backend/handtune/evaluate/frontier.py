@@ -19,7 +19,16 @@ from ..decoder import Decoder, default_parameters
 from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW
-from .optimize import GAIN_BOUNDS, THRESHOLD_BOUNDS, XATOL, Progress, optimize_parameters
+from .optimize import (
+    DEFAULT_OBJECTIVE,
+    GAIN_BOUNDS,
+    THRESHOLD_BOUNDS,
+    XATOL,
+    Progress,
+    check_objective,
+    check_stages,
+    optimize_parameters,
+)
 from .scoring import TrialScorer
 
 DEFAULT_WEIGHTS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
@@ -39,6 +48,8 @@ class FrontierPoint:
     objective: float
     dominated: bool
     beats_kf: bool
+    objective_kind: str = DEFAULT_OBJECTIVE
+    stages: dict[str, Any] | None = None  # the tuned output stages (JSON-safe), if any
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -86,6 +97,8 @@ def frontier_points(
     xatol: float = XATOL,
     refine: int = 0,
     progress: Progress | None = None,
+    objective: str = DEFAULT_OBJECTIVE,
+    stages: tuple[str, ...] = (),
 ) -> list[FrontierPoint]:
     """The frontier on a prepared :class:`TrialScorer`, one point per intended weight, sorted
     by weight.
@@ -95,7 +108,10 @@ def frontier_points(
             neighbouring weights whose points straddle the KF (one better on unintended only,
             the next better on intended only), until a point beats the KF on both. On real
             EMG the region that beats the KF can be narrower than the default spacing.
+        objective, stages: those of :func:`~.optimize.optimize_parameters`.
     """
+    objective = check_objective(objective)
+    stages = check_stages(stages)
     weights = tuple(float(w) for w in weights)
     if not weights or any(not np.isfinite(w) or w < 0 for w in weights):
         raise ValueError(f"weights: expected finite intended weights >= 0, got {weights}")
@@ -122,6 +138,8 @@ def frontier_points(
                 gain_bounds=gain_bounds,
                 xatol=xatol,
                 progress=inner,
+                objective=objective,
+                stages=stages,
             )
         )
 
@@ -150,6 +168,8 @@ def frontier_points(
             objective=r.objective,
             dominated=dom,
             beats_kf=pair[0] < kf_pair[0] and pair[1] < kf_pair[1],
+            objective_kind=r.objective_kind,
+            stages=r.stages,
         )
         for r, pair, dom in zip(results, pairs, dominated)
     ]
@@ -169,9 +189,12 @@ def frontier(
     window: float = HOLD_WINDOW,
     refine: int = 0,
     progress: Progress | None = None,
+    objective: str = DEFAULT_OBJECTIVE,
+    stages: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """The frontier of a trained decoder on ``trials`` of its raw session (None: the trials it
-    did not train on); JSON-safe. ``refine``: see :func:`frontier_points`.
+    did not train on); JSON-safe. ``refine``, ``objective``, ``stages``: see
+    :func:`frontier_points`.
 
     Returns:
         ``{"kf": {...}, "mkf": {...}, "points": [point.to_dict(), ...], "timing_s": float}``
@@ -188,6 +211,8 @@ def frontier(
         xatol=xatol,
         refine=refine,
         progress=progress,
+        objective=objective,
+        stages=stages,
     )
     kf = scorer.scores(scorer.kf_output())
     mkf = scorer.scores(scorer.output(*default_parameters(decoder.cued_)))
@@ -198,4 +223,6 @@ def frontier(
         "points": [p.to_dict() for p in points],
         "trials": scorer.trials.tolist(),
         "timing_s": time.perf_counter() - started,
+        "objective_kind": check_objective(objective),
+        "stages": list(check_stages(stages)),
     }

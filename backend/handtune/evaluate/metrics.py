@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from ..session import RATE_HZ
+
 HOLD_WINDOW = 0.05  # the ±5 % feedback window of the hand-matching task
 
 
@@ -65,7 +67,7 @@ def hold_duration(
     output: np.ndarray,
     target: np.ndarray,
     window: float = HOLD_WINDOW,
-    rate_hz: float = 30.0,
+    rate_hz: float = RATE_HZ,
 ) -> float:
     """Longest continuous time (seconds) during which every DOF of ``output`` is within
     ±``window`` of ``target`` (both (T, D) or (T,)); the paper's hold duration (sec. 3.6)."""

@@ -36,6 +36,21 @@ Each search also tries its bounds' endpoints and its starting value and keeps th
 search never returns anything worse than where it started (Brent alone never evaluates the
 endpoints, where a threshold optimum often lies). Directions no training trial cued keep
 gain 0 (and threshold 0.2) and are not searched.
+
+``objective="per-dof"`` weighs each DOF's mean over its intended trials and its mean over its
+unintended trials equally (the mean over DOFs of w_i · intended_d + w_u · unintended_d), the
+source design's wording; ``"pooled"`` (the default) the pooled means as above. They differ
+where DOFs are intended unequally often or never: a never-cued DOF with gain 0 (output 0, so
+RMSE 0 on every trial) dilutes the pooled unintended mean but has no intended term per DOF.
+
+``stages`` tunes the optional output stages of each DOF after its gains, by the same bounded
+Brent search on the DOF's own term (docs/design.md, "Output stages"): ``"competition"``
+(c ∈ [0, 1], on the cached states: the others' from the latest full decode) and ``"latch"``
+(log10 C ∈ [0, 4]; the filter's Python loop runs over the stream up to the last scored
+sample, ~3 ms on NinaPro), each starting from off and kept off unless it lowers the term.
+
+:func:`optimize_constrained` finds the largest unintended cut whose intended RMSE stays within
+(1 + X) × the KF's on the scored (tuning) trials by a search over the intended weight.
 """
 
 from __future__ import annotations
@@ -49,15 +64,30 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..decoder import Decoder, default_parameters, modify, state_bounds
+from ..decoder.stages import (
+    active_dofs,
+    competing_thresholds,
+    latch_column,
+    latch_list,
+    modify_varying,
+)
 from ..decoder.threads import one_blas_thread
 from ..session import Session
-from .metrics import HOLD_WINDOW
+from .metrics import HOLD_WINDOW, Scores
 from .scoring import ColumnRecursion, TrialScorer
 
 THRESHOLD_BOUNDS = (0.0, 0.5)
 GAIN_BOUNDS = (0.5, 3.0)
 XATOL = 1e-3
 MODES = ("per_dof", "uniform")
+OBJECTIVES = ("pooled", "per-dof")
+DEFAULT_OBJECTIVE = "pooled"
+STAGES = ("latch", "competition")  # the output stages the optimiser can tune
+COMPETITION_BOUNDS = (0.0, 1.0)
+LATCH_LOG_BOUNDS = (0.0, 4.0)  # log10 of the latching filter's C
+LATCH_XATOL = 0.1  # in log10 C: C to ~25 % (the term is flat in C near its optimum)
+CONSTRAINT_WEIGHTS = (1.0 / 16.0, 16.0)  # the intended weights the constrained search spans
+CONSTRAINT_BISECTIONS = 4
 
 Progress = Callable[[float, str], None]
 
@@ -81,6 +111,23 @@ class OptimizationResult:
     mode: str
     intended_weight: float
     unintended_weight: float
+    objective_kind: str = DEFAULT_OBJECTIVE
+    latch: np.ndarray | None = None  # (D,) C, NaN where off; None: not tuned
+    competition: np.ndarray | None = None  # (D,); None: not tuned
+    constraint: dict[str, Any] | None = None  # optimize_constrained's report
+
+    @property
+    def stages(self) -> dict[str, Any] | None:
+        """The tuned stages, JSON-safe (``{"latch": [C or None], "competition": [c]}``), or
+        None when none was tuned."""
+        if self.latch is None and self.competition is None:
+            return None
+        out: dict[str, Any] = {}
+        if self.latch is not None:
+            out["latch"] = latch_list(self.latch)
+        if self.competition is not None:
+            out["competition"] = [float(c) for c in self.competition]
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -95,7 +142,40 @@ class OptimizationResult:
             "mode": self.mode,
             "intended_weight": self.intended_weight,
             "unintended_weight": self.unintended_weight,
+            "objective_kind": self.objective_kind,
+            "stages": self.stages,
+            "constraint": self.constraint,
         }
+
+
+def objective_value(scores: Scores, intended_weight: float, unintended_weight: float,
+                    objective: str = DEFAULT_OBJECTIVE) -> float:
+    """The objective of some scores (an absent mean counts 0): pooled, w_i · intended +
+    w_u · unintended RMSE; per-dof, the mean over DOFs of w_i · intended_d + w_u ·
+    unintended_d."""
+    if objective == "per-dof":
+        terms = [intended_weight * (i or 0.0) + unintended_weight * (u or 0.0)
+                 for i, u in zip(scores.per_dof_intended, scores.per_dof_unintended)]
+        return float(np.mean(terms)) if terms else 0.0
+    return float(intended_weight * (scores.intended_rmse or 0.0)
+                 + unintended_weight * (scores.unintended_rmse or 0.0))
+
+
+def check_objective(objective: str) -> str:
+    """The objective's name (``per_dof`` is read as ``per-dof``); ValueError if unknown."""
+    objective = "per-dof" if objective == "per_dof" else objective
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective: expected one of {OBJECTIVES}, got {objective!r}")
+    return objective
+
+
+def check_stages(stages: Any) -> tuple[str, ...]:
+    """The stage names to tune, in :data:`STAGES` order; ValueError for an unknown one."""
+    names = tuple(stages or ())
+    unknown = [s for s in names if s not in STAGES]
+    if unknown:
+        raise ValueError(f"stages: expected names from {STAGES}, got {unknown}")
+    return tuple(s for s in STAGES if s in names)
 
 
 def _check_bounds(name: str, bounds: tuple[float, float], low: float, high: float) -> None:
@@ -121,7 +201,7 @@ def _search(
     f = _Counter(func)
     result = minimize_scalar(f, bounds=bounds, method="bounded", options={"xatol": xatol})
     best_x, best_f = float(result.x), float(result.fun)
-    extra = [bounds[0], bounds[1]] + ([start] if bounds[0] <= start <= bounds[1] else [])
+    extra = [bounds[0], bounds[1]] + ([start] if bounds[0] < start < bounds[1] else [])
     for x in extra:
         value = f(x)
         if value < best_f:
@@ -216,6 +296,84 @@ class _GainTerm:
         return term(self._best[g])
 
 
+class _CompetitionTerm:
+    """One DOF's objective term as a function of its competition c: its state at the window
+    samples fixed, its thresholds raised by c times the other active DOFs' largest |state|."""
+
+    def __init__(self, scorer: TrialScorer, dof: int, x_windows: np.ndarray,
+                 level_windows: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
+                 coefficients: np.ndarray):
+        self._x = x_windows[:, None]
+        self._level = level_windows[:, None]
+        self._thresholds, self._gains = thresholds[None, :], gains[None, :]
+        self._cue = scorer.cue_windows[:, dof]
+        self._trial, self._n = scorer.window_trial, len(scorer.trials)
+        self._c, self._scorer = coefficients, scorer
+
+    def __call__(self, c: float) -> float:
+        t = competing_thresholds(self._thresholds, self._level, np.array([c]))
+        err = modify_varying(self._x, t, self._gains)[:, 0] - self._cue
+        sums = np.bincount(self._trial, err * err, self._n)
+        return float(self._c @ self._scorer.column_rmse_from_sums(sums))
+
+
+class _LatchTerm:
+    """One DOF's objective term as a function of log10 of its latching filter's C, its
+    modified output stream fixed (the filter runs up to the last scored sample)."""
+
+    def __init__(self, scorer: TrialScorer, dof: int, y: np.ndarray, coefficients: np.ndarray):
+        end = int(scorer.bounds[:, 1].max())
+        self._y = y[:end]
+        self._index = scorer.window_index
+        self._cue = scorer.cue_windows[:, dof]
+        self._trial, self._n = scorer.window_trial, len(scorer.trials)
+        self._c, self._scorer = coefficients, scorer
+        self._seen: dict[float, float] = {}  # log10 C -> term (the search's best is asked again)
+
+    def _term(self, out: np.ndarray) -> float:
+        err = out[self._index] - self._cue
+        sums = np.bincount(self._trial, err * err, self._n)
+        return float(self._c @ self._scorer.column_rmse_from_sums(sums))
+
+    def off(self) -> float:
+        return self._term(self._y)
+
+    def __call__(self, log_c: float) -> float:
+        log_c = float(log_c)
+        if log_c not in self._seen:
+            self._seen[log_c] = self._term(latch_column(self._y, 10.0 ** log_c))
+        return self._seen[log_c]
+
+
+def _tune_stages(
+    scorer: TrialScorer, d: int, stages: tuple[str, ...], x_full: np.ndarray,
+    reference: np.ndarray, thresholds: np.ndarray, gains: np.ndarray, coefficients: np.ndarray,
+    xatol: float,
+) -> tuple[float, float, int]:
+    """(competition c, latch C or NaN, evaluations) of DOF d, its thresholds and gains
+    fixed; ``x_full`` (T,) its state with those gains, ``reference`` (T, D) the others'."""
+    others = active_dofs(gains)
+    others[d] = False
+    level = (np.abs(reference[:, others]).max(axis=1) if others.any()
+             else np.zeros(len(reference)))
+    index = scorer.window_index
+    c, latch, evaluations = 0.0, np.nan, 0
+    if "competition" in stages and others.any():
+        term = _CompetitionTerm(scorer, d, x_full[index], level[index], thresholds[d],
+                                gains[d], coefficients)
+        c, n = _search(term, COMPETITION_BOUNDS, 0.0, xatol)
+        evaluations += n
+    if "latch" in stages:
+        t = competing_thresholds(thresholds[d][None, :], level[:, None], np.array([c]))
+        y = modify_varying(x_full[:, None], t, gains[d][None, :])[:, 0]
+        latch_term = _LatchTerm(scorer, d, y, coefficients)
+        log_c, n = _search(latch_term, LATCH_LOG_BOUNDS, LATCH_LOG_BOUNDS[1], LATCH_XATOL)
+        evaluations += n + 1
+        if latch_term(log_c) < latch_term.off():
+            latch = 10.0 ** log_c
+    return c, latch, evaluations
+
+
 @one_blas_thread
 def optimize_parameters(
     scorer: TrialScorer,
@@ -228,6 +386,8 @@ def optimize_parameters(
     xatol: float = XATOL,
     joint: bool = False,
     progress: Progress | None = None,
+    objective: str = DEFAULT_OBJECTIVE,
+    stages: tuple[str, ...] = (),
 ) -> OptimizationResult:
     """Optimise thresholds and gains on a :class:`TrialScorer`'s cached output.
 
@@ -242,12 +402,19 @@ def optimize_parameters(
             tried (a profile search: the gain found is the best over (threshold, gain)
             pairs, not for the threshold fixed first). False (default): the paper's sequence.
         progress: called as ``progress(fraction, message)`` after each search.
+        objective: ``"pooled"`` or ``"per-dof"`` (module docstring).
+        stages: output stages to tune per DOF after its gains (names from :data:`STAGES`;
+            per_dof mode only).
 
     Returns:
         The parameters, starting from the MKF defaults of ``scorer.decoder.cued_``.
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    objective = check_objective(objective)
+    stages = check_stages(stages)
+    if stages and mode != "per_dof":
+        raise ValueError("stages: tuned per DOF; use mode 'per_dof'")
     if (
         intended_weight < 0
         or unintended_weight < 0
@@ -261,7 +428,10 @@ def optimize_parameters(
     started = time.perf_counter()
     cued = np.asarray(scorer.decoder.cued_, dtype=bool)
     thresholds, gains = default_parameters(cued)
-    coef = scorer.coefficients(intended_weight, unintended_weight)
+    n_dofs = len(cued)
+    latch = np.full(n_dofs, np.nan) if "latch" in stages else None
+    competition = np.zeros(n_dofs) if "competition" in stages else None
+    coef = scorer.coefficients(intended_weight, unintended_weight, objective)
     index = scorer.window_index
     report = progress or (lambda fraction, message: None)
     evaluations = 0
@@ -279,7 +449,7 @@ def optimize_parameters(
         report(1.0, f"uniform threshold {value:.3f}")
     else:
         names = scorer.aligned.dof_names
-        n_searches = max(int(cued.sum()) * 2, 1)
+        n_searches = max(int(cued.sum()) * 2 + len(stages) * int(cued.any(axis=1).sum()), 1)
         done = 0
         reference = scorer.state(gains)
         for d in np.flatnonzero(cued.any(axis=1)):
@@ -309,16 +479,27 @@ def optimize_parameters(
                 evaluations += n + gain_term.inner_evaluations
                 done += 1
                 report(done / n_searches, f"{names[d]} gain {'+-'[j]} {gains[d, j]:.3f}")
+            if stages:
+                lower, upper = state_bounds(gains[d][None, :])
+                c_d, latch_d, n = _tune_stages(
+                    scorer, d, stages, recursion.run(lower[0], upper[0]), reference, thresholds,
+                    gains, c, xatol)
+                evaluations += n
+                if competition is not None:
+                    competition[d] = c_d
+                if latch is not None:
+                    latch[d] = latch_d
+                done += len(stages)
+                report(done / n_searches, f"{names[d]} stages: competition {c_d:.3f}, latch "
+                                          f"{'off' if np.isnan(latch_d) else f'{latch_d:.3g}'}")
             reference = scorer.state(gains)  # the real effect of this DOF's gains on all
 
-    scores = scorer.scores(scorer.output(thresholds, gains))
-    objective = intended_weight * (scores.intended_rmse or 0.0) + unintended_weight * (
-        scores.unintended_rmse or 0.0
-    )
+    scores = scorer.scores(scorer.output(thresholds, gains, latch=latch,
+                                         competition=competition))
     return OptimizationResult(
         thresholds=thresholds,
         gains=gains,
-        objective=float(objective),
+        objective=objective_value(scores, intended_weight, unintended_weight, objective),
         intended_rmse=scores.intended_rmse,
         unintended_rmse=scores.unintended_rmse,
         hold_s=scores.hold_s,
@@ -327,7 +508,109 @@ def optimize_parameters(
         mode=mode,
         intended_weight=float(intended_weight),
         unintended_weight=float(unintended_weight),
+        objective_kind=objective,
+        latch=latch,
+        competition=competition,
     )
+
+
+@one_blas_thread
+def optimize_constrained(
+    scorer: TrialScorer,
+    max_intended_increase: float,
+    *,
+    intended_weight: float = 1.0,
+    progress: Progress | None = None,
+    **options: Any,
+) -> OptimizationResult:
+    """The largest unintended cut whose intended RMSE stays within (1 + X) × the KF's on the
+    scorer's trials (the tuning trials), X = ``max_intended_increase``, by a search over the
+    intended weight along the frontier (``options``: those of :func:`optimize_parameters`).
+
+    From ``intended_weight`` the weight is halved while the constraint holds (less weight on
+    intended movement cuts more unintended movement) or doubled until it holds, within
+    :data:`CONSTRAINT_WEIGHTS`; the step where it starts to hold is then bisected
+    (geometrically, :data:`CONSTRAINT_BISECTIONS` times). Of every optimisation run, the one
+    with the lowest unintended RMSE among those meeting the constraint is returned (the
+    frontier need not be monotonic); when none meets it, the one with the lowest intended
+    RMSE. Its ``constraint`` is ``{"max_intended_increase", "met", "kf_intended_rmse",
+    "intended_change", "weights_tried"}``.
+    """
+    x = float(max_intended_increase)
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"max_intended_increase: expected a finite value >= 0, got {x}")
+    if not (np.isfinite(intended_weight) and intended_weight > 0):
+        raise ValueError(f"intended_weight: expected a value > 0, got {intended_weight}")
+    started = time.perf_counter()
+    kf = scorer.scores(scorer.kf_output()).intended_rmse
+    if kf is None:
+        raise ValueError("max_intended_increase: the scored trials have no intended movement")
+    limit = (1.0 + x) * kf
+    low_w, high_w = CONSTRAINT_WEIGHTS
+    tried: dict[float, OptimizationResult] = {}
+    expected = 3 + CONSTRAINT_BISECTIONS
+
+    def run(w: float) -> bool:
+        i = len(tried)
+
+        def inner(fraction: float, message: str) -> None:
+            if progress is not None:
+                progress(min((i + fraction) / expected, 0.99), f"weight {w:.3g}: {message}")
+
+        tried[w] = optimize_parameters(scorer, intended_weight=w, progress=inner, **options)
+        return _intended(tried[w]) <= limit
+
+    w = float(min(max(intended_weight, low_w), high_w))
+    failing: float | None = None
+    meeting: float | None = None
+    if run(w):
+        meeting = w
+        while w / 2 >= low_w:
+            w /= 2
+            if not run(w):
+                failing = w
+                break
+            meeting = w
+    else:
+        failing = w
+        while w * 2 <= high_w:
+            w *= 2
+            if run(w):
+                meeting = w
+                break
+            failing = w
+    if failing is not None and meeting is not None:
+        for _ in range(CONSTRAINT_BISECTIONS):
+            mid = float(np.sqrt(failing * meeting))
+            if run(mid):
+                meeting = mid
+            else:
+                failing = mid
+    met = [r for r in tried.values() if _intended(r) <= limit]
+    if met:
+        best = min(met, key=lambda r: (_unintended(r), _intended(r)))
+    else:
+        best = min(tried.values(), key=lambda r: (_intended(r), _unintended(r)))
+    if progress is not None:
+        progress(1.0, f"weight {best.intended_weight:.3g} chosen")
+    constraint = {
+        "max_intended_increase": x,
+        "met": bool(met),
+        "kf_intended_rmse": float(kf),
+        "intended_change": (_intended(best) / kf - 1.0) if kf > 0 else 0.0,
+        "weights_tried": sorted(tried),
+    }
+    return dataclasses.replace(
+        best, constraint=constraint, timing_s=time.perf_counter() - started,
+        n_evaluations=sum(r.n_evaluations for r in tried.values()))
+
+
+def _intended(result: OptimizationResult) -> float:
+    return 0.0 if result.intended_rmse is None else result.intended_rmse
+
+
+def _unintended(result: OptimizationResult) -> float:
+    return 0.0 if result.unintended_rmse is None else result.unintended_rmse
 
 
 @one_blas_thread
@@ -345,22 +628,31 @@ def optimize_decoder(
     window: float = HOLD_WINDOW,
     joint: bool = False,
     progress: Progress | None = None,
+    objective: str = DEFAULT_OBJECTIVE,
+    stages: tuple[str, ...] = (),
+    max_intended_increase: float | None = None,
 ) -> OptimizationResult:
     """Optimise a trained decoder's thresholds and gains on ``trials`` of its raw session
     (None: the trials it did not train on). The decoder is not changed; apply the result with
     ``decoder.set_parameters(result.thresholds, result.gains)``. ``timing_s`` includes
-    preparing the cache."""
+    preparing the cache. With ``max_intended_increase`` X the intended weight is searched
+    (:func:`optimize_constrained`; ``intended_weight`` is where the search starts)."""
     started = time.perf_counter()
     scorer = TrialScorer(decoder, session, trials, window=window)
-    result = optimize_parameters(
-        scorer,
-        mode=mode,
-        intended_weight=intended_weight,
-        unintended_weight=unintended_weight,
-        threshold_bounds=threshold_bounds,
-        gain_bounds=gain_bounds,
-        xatol=xatol,
-        joint=joint,
-        progress=progress,
-    )
+    options: dict[str, Any] = {
+        "mode": mode,
+        "unintended_weight": unintended_weight,
+        "threshold_bounds": threshold_bounds,
+        "gain_bounds": gain_bounds,
+        "xatol": xatol,
+        "joint": joint,
+        "progress": progress,
+        "objective": objective,
+        "stages": stages,
+    }
+    if max_intended_increase is not None:
+        result = optimize_constrained(scorer, max_intended_increase,
+                                      intended_weight=intended_weight, **options)
+    else:
+        result = optimize_parameters(scorer, intended_weight=intended_weight, **options)
     return dataclasses.replace(result, timing_s=time.perf_counter() - started)

@@ -19,15 +19,19 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder, default_parameters
+from ..decoder.stages import latch_list
 from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, trial_rmse
 from .optimize import (
+    DEFAULT_OBJECTIVE,
     GAIN_BOUNDS,
     THRESHOLD_BOUNDS,
     XATOL,
     OptimizationResult,
     Progress,
+    check_objective,
+    objective_value,
     optimize_decoder,
 )
 from .scoring import TrialScorer
@@ -60,12 +64,24 @@ def evaluate_decoder(
     window: float = HOLD_WINDOW,
     traces: bool = True,
     max_points: int = 1000,
+    latch: np.ndarray | None = None,
+    competition: np.ndarray | None = None,
+    objective: str | None = None,
+    intended_weight: float = 1.0,
+    unintended_weight: float = 1.0,
+    max_intended_increase: float | None = None,
 ) -> dict[str, Any]:
     """KF, MKF and current-parameter metrics of a trained decoder on ``trials`` of its raw
     session (None: the trials it did not train on), with downsampled output-vs-cue traces.
 
     Args:
         thresholds, gains: (D, 2) parameters to score as ``"current"``; None: the decoder's.
+        latch, competition: (D,) output stages of ``"current"`` (None: off).
+        objective: with it, ``"objective"`` reports each filter's objective of that kind
+            (``{"kind", "intended_weight", "unintended_weight", "kf", "mkf", "current"}``).
+        max_intended_increase: with it, ``"constraint"`` says whether ``current``'s intended
+            RMSE is within (1 + X) × the KF's on these trials (``{"max_intended_increase",
+            "met", "intended_change"}``).
         traces: include ``"traces"``: the aligned cue, KF, MKF and current output per DOF, every
             ``ceil(T / max_points)``-th sample, times in seconds and the scored windows.
 
@@ -78,7 +94,7 @@ def evaluate_decoder(
     kf = scorer.kf_output()
     default_t, default_g = default_parameters(decoder.cued_)
     mkf = scorer.output(default_t, default_g)
-    current = scorer.output(thresholds, gains)
+    current = scorer.output(thresholds, gains, latch=latch, competition=competition)
     kinematics = scorer.aligned.kinematics
 
     def metrics(output: np.ndarray) -> dict[str, Any]:
@@ -95,6 +111,24 @@ def evaluate_decoder(
         "mkf": metrics(mkf),
         "current": {**metrics(current), "thresholds": thresholds.tolist(), "gains": gains.tolist()},
     }
+    if latch is not None or competition is not None:
+        result["current"]["stages"] = {
+            "latch": latch_list(latch),
+            "competition": None if competition is None else np.asarray(competition).tolist()}
+    if objective is not None or max_intended_increase is not None:
+        scores = {k: scorer.scores(v) for k, v in (("kf", kf), ("mkf", mkf),
+                                                    ("current", current))}
+    if objective is not None:
+        kind = check_objective(objective)
+        result["objective"] = {
+            "kind": kind, "intended_weight": float(intended_weight),
+            "unintended_weight": float(unintended_weight),
+            **{k: objective_value(v, intended_weight, unintended_weight, kind)
+               for k, v in scores.items()},
+        }
+    if max_intended_increase is not None:
+        result["constraint"] = constraint_report(
+            max_intended_increase, scores["kf"].intended_rmse, scores["current"].intended_rmse)
     if traces:
         step = max(1, -(-len(kf) // max(int(max_points), 1)))
         rate = scorer.aligned.rate_hz
@@ -113,6 +147,20 @@ def _rounded(values: np.ndarray) -> list[list[float]]:
     return np.round(values, 6).tolist()
 
 
+def constraint_report(max_intended_increase: float, kf_intended: float | None,
+                      intended: float | None) -> dict[str, Any]:
+    """``{"max_intended_increase", "met", "intended_change"}``: whether ``intended`` is
+    within (1 + X) × ``kf_intended`` (met when there is no intended movement to score)."""
+    x = float(max_intended_increase)
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"max_intended_increase: expected a finite value >= 0, got {x}")
+    if kf_intended is None or intended is None:
+        return {"max_intended_increase": x, "met": True, "intended_change": None}
+    change = intended / kf_intended - 1.0 if kf_intended > 0 else 0.0
+    return {"max_intended_increase": x, "met": bool(intended <= (1.0 + x) * kf_intended),
+            "intended_change": float(change)}
+
+
 @dataclasses.dataclass(frozen=True)
 class TunedParameters:
     """Thresholds and gains (D, 2) found for a decoder under a protocol, the search that found
@@ -122,6 +170,20 @@ class TunedParameters:
     gains: np.ndarray
     result: OptimizationResult
     inner_split: dict[str, list[int]] | None = None
+    latch: np.ndarray | None = None  # (D,) tuned latching-filter C, NaN off; None: not tuned
+    competition: np.ndarray | None = None  # (D,) tuned competition; None: not tuned
+
+    @property
+    def stages(self) -> dict[str, Any] | None:
+        """JSON form of the tuned stages (None: none tuned)."""
+        if self.latch is None and self.competition is None:
+            return None
+        out: dict[str, Any] = {}
+        if self.latch is not None:
+            out["latch"] = latch_list(self.latch)
+        if self.competition is not None:
+            out["competition"] = [float(c) for c in self.competition]
+        return out
 
 
 @one_blas_thread
@@ -136,7 +198,9 @@ def tune_parameters(
     **options: Any,
 ) -> TunedParameters:
     """Optimise a trained decoder's parameters under a protocol (``options``: those of
-    :func:`optimize_decoder`, e.g. ``mode``, ``intended_weight``).
+    :func:`optimize_decoder`, e.g. ``mode``, ``intended_weight``, ``objective``, ``stages``,
+    ``max_intended_increase``: a constraint judged on the tuning trials, the inner test half
+    in the nested protocol).
 
     ``paper``: search on the trials the decoder did not train on, the ones it is scored on (as
     the paper did). ``nested``: fit an inner decoder on a seeded half of the training trials,
@@ -148,12 +212,14 @@ def tune_parameters(
     if protocol == "paper":
         result = optimize_decoder(decoder, session, None, window=window, progress=progress,
                                   **options)
-        return TunedParameters(result.thresholds, result.gains, result)
+        return TunedParameters(result.thresholds, result.gains, result, latch=result.latch,
+                               competition=result.competition)
     inner_train, inner_test = split_trials(session, seed, trials=decoder.train_trials_)
     if len(inner_train) == 0 or len(inner_test) == 0:
         raise ValueError("nested protocol: no movement has 2 or more training trials to split again")
     try:
-        inner = Decoder(channels=decoder.channels).fit(session, inner_train)
+        inner = Decoder(channels=decoder.channels,
+                        exclude=getattr(decoder, "exclude", ())).fit(session, inner_train)
     except ValueError as exc:
         raise ValueError(f"nested protocol: the inner training trials {inner_train.tolist()} "
                          f"cannot train a decoder ({exc})") from None
@@ -161,7 +227,14 @@ def tune_parameters(
                               **options)
     thresholds, gains = _transfer(result, inner, decoder)
     split = {"train": inner_train.tolist(), "test": inner_test.tolist()}
-    return TunedParameters(thresholds, gains, result, split)
+    tuned = (inner.cued_ & decoder.cued_).any(axis=1)  # a DOF whose tuned values carry over
+    latch = competition = None
+    if result.latch is not None:
+        latch = np.where(tuned, result.latch, np.nan)
+    if result.competition is not None:
+        competition = np.where(tuned, result.competition, 0.0)
+    return TunedParameters(thresholds, gains, result, split, latch=latch,
+                           competition=competition)
 
 
 def _transfer(
@@ -192,6 +265,9 @@ def evaluate_session(
     xatol: float = XATOL,
     window: float = HOLD_WINDOW,
     progress: Progress | None = None,
+    objective: str = DEFAULT_OBJECTIVE,
+    stages: tuple[str, ...] = (),
+    max_intended_increase: float | None = None,
 ) -> dict[str, Any]:
     """Split, train, optimise and score one session: the ``handtune evaluate --json`` object.
 
@@ -200,10 +276,16 @@ def evaluate_session(
         "kf", "mkf", "okf", "timing_s": {"train", "optimize"}, ...}`` where each filter has
         ``intended_rmse``, ``unintended_rmse`` (None when the scored trials have no such
         pair) and ``hold_s``; ``mkf`` and ``okf`` also ``thresholds`` and ``gains`` (per DOF
-        [pos, neg]); ``okf`` also ``objective`` and ``per_dof``. JSON-safe, no NaN.
+        [pos, neg]); ``okf`` also ``objective`` (its value, of kind ``objective_kind``),
+        ``per_dof``, ``intended_weight`` (the one used: with ``max_intended_increase``, the
+        one the search chose), ``stages`` (None, or the tuned ``latch`` and ``competition``)
+        and ``constraint`` (None, or ``{"max_intended_increase", "met", "intended_change",
+        ...}`` judged on the tuning trials, with ``met_on_scored`` and
+        ``intended_change_on_scored`` on the scored ones). JSON-safe, no NaN.
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+    objective = check_objective(objective)
     options: dict[str, Any] = {
         "mode": "uniform" if uniform else "per_dof",
         "intended_weight": intended_weight,
@@ -212,6 +294,9 @@ def evaluate_session(
         "gain_bounds": gain_bounds,
         "xatol": xatol,
         "progress": progress,
+        "objective": objective,
+        "stages": tuple(stages),
+        "max_intended_increase": max_intended_increase,
     }
     started = time.perf_counter()
     decoder, train, test = fit_on_split(session, channels=channels, seed=seed)
@@ -225,14 +310,21 @@ def evaluate_session(
         extra["inner_split"] = tuned.inner_split
     optimize_s = time.perf_counter() - started
     default_t, default_g = default_parameters(decoder.cued_)
-    okf = scorer.scores(scorer.output(thresholds, gains))
+    okf = scorer.scores(scorer.output(thresholds, gains, latch=tuned.latch,
+                                      competition=tuned.competition))
+    kf = scorer.scores(scorer.kf_output())
+    constraint = None
+    if result.constraint is not None:
+        scored = constraint_report(max_intended_increase, kf.intended_rmse, okf.intended_rmse)
+        constraint = {**result.constraint, "met_on_scored": scored["met"],
+                      "intended_change_on_scored": scored["intended_change"]}
     kinds = [session.channel_kinds[c] for c in decoder.channels_]
     return {
         "lag_samples": int(decoder.lag_),
         "selected_channels": [int(c) for c in decoder.channels_],
         "split": {"train": train.tolist(), "test": test.tolist()},
         "protocol": protocol,
-        "kf": _summary(scorer.scores(scorer.kf_output())),
+        "kf": _summary(kf),
         "mkf": {
             **_summary(scorer.scores(scorer.output(default_t, default_g))),
             "thresholds": default_t.tolist(),
@@ -242,17 +334,22 @@ def evaluate_session(
             **_summary(okf),
             "thresholds": thresholds.tolist(),
             "gains": gains.tolist(),
-            "objective": intended_weight * (okf.intended_rmse or 0.0)
-            + unintended_weight * (okf.unintended_rmse or 0.0),
+            "objective": objective_value(okf, result.intended_weight, unintended_weight,
+                                         objective),
             "per_dof": okf.to_dict()["per_dof"],
             "mode": result.mode,
             "n_evaluations": result.n_evaluations,
+            "objective_kind": objective,
+            "intended_weight": float(result.intended_weight),
+            "stages": tuned.stages,
+            "constraint": constraint,
         },
         "timing_s": {"train": train_s, "optimize": optimize_s},
         "dof_names": list(session.dof_names),
         "channel_kinds_selected": {k: kinds.count(k) for k in ("neural", "emg")},
         "intended_weight": float(intended_weight),
         "unintended_weight": float(unintended_weight),
+        "objective_kind": objective,
         "hold_window": float(window),
         "rate_hz": float(session.rate_hz),
         "cued": decoder.cued_.tolist(),

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ..decoder import Decoder, modify, state_bounds
+from ..decoder.stages import latch_filter, modify_competing
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, score_output, window_rmse
 
@@ -157,22 +158,43 @@ class TrialScorer:
         """(N,) per-trial RMSE from per-trial sums of squared errors (N,)."""
         return np.sqrt(squared_sums / self._lengths)
 
-    def coefficients(self, intended_weight: float, unintended_weight: float) -> np.ndarray:
-        """(N, D) weights c such that Σ c · RMSE = w_i · intended RMSE + w_u · unintended RMSE.
+    def coefficients(self, intended_weight: float, unintended_weight: float,
+                     objective: str = "pooled") -> np.ndarray:
+        """(N, D) weights c such that Σ c · RMSE is the objective (docs/design.md,
+        "Optimisation").
 
-        c = w_i / (number of intended pairs) on intended pairs, w_u / (number of unintended
-        pairs) on the others; 0 for a kind of pair that does not occur (its mean is absent).
+        ``"pooled"``: w_i · intended RMSE + w_u · unintended RMSE, c = w_i / (number of
+        intended pairs) on intended pairs, w_u / (number of unintended pairs) on the others.
+        ``"per-dof"``: the mean over the D DOFs of w_i · (the DOF's mean over its intended
+        trials) + w_u · (its mean over its unintended trials), c = w_i / (D · n_i,d) and
+        w_u / (D · n_u,d). 0 for a kind of pair that does not occur (its mean is absent).
         Summing c · RMSE over one DOF's column gives that DOF's exact share of the objective.
         """
+        if objective == "per-dof":
+            n_dofs = self.intended.shape[1]
+            n_i = self.intended.sum(axis=0)
+            n_u = self.intended.shape[0] - n_i
+            c_i = np.where(n_i > 0, intended_weight / (n_dofs * np.maximum(n_i, 1)), 0.0)
+            c_u = np.where(n_u > 0, unintended_weight / (n_dofs * np.maximum(n_u, 1)), 0.0)
+            return np.where(self.intended, c_i[None, :], c_u[None, :])
+        if objective != "pooled":
+            raise ValueError(f"objective: expected 'pooled' or 'per-dof', got {objective!r}")
         n_intended = int(self.intended.sum())
         n_unintended = self.intended.size - n_intended
         c_i = intended_weight / n_intended if n_intended else 0.0
         c_u = unintended_weight / n_unintended if n_unintended else 0.0
         return np.where(self.intended, c_i, c_u)
 
-    def output(self, thresholds: np.ndarray, gains: np.ndarray) -> np.ndarray:
-        """(T, D) modified output, decoded with the bounds of ``gains``."""
-        return modify(self.state(gains), thresholds, gains)
+    def output(self, thresholds: np.ndarray, gains: np.ndarray, *,
+               latch: np.ndarray | None = None,
+               competition: np.ndarray | None = None) -> np.ndarray:
+        """(T, D) modified output, decoded with the bounds of ``gains``; with the optional
+        stages (docs/design.md, "Output stages"): DOF ``competition`` (D,) and the latching
+        filter's ``latch`` (D,) C, NaN where off."""
+        state = self.state(gains)
+        if latch is None and competition is None:
+            return modify(state, thresholds, gains)
+        return latch_filter(modify_competing(state, thresholds, gains, competition), latch)
 
     def kf_output(self) -> np.ndarray:
         """(T, D) plain Kalman filter output: state bounded to [-1, 1], unmodified."""
@@ -195,13 +217,21 @@ class ColumnRecursion:
 
     a_t = ``a_head[t]`` for the filter's first (gain-converging) steps, then ``a``. The
     unclipped solution u is computed once (``scipy.signal.lfilter``); :meth:`run` starts from
-    it and steps in plain Python floats only where the bounds bite: from a sample where u
-    leaves the bounds until the clipped state has rejoined u to within ``SYNC``, after which
-    the two recursions coincide again. A bound that bites rarely costs almost nothing; a
-    plain per-sample loop would cost ~0.1 µs a sample on every call.
+    it. The head is stepped in plain Python floats; after it, for 0 < a < 1, the clipped
+    recursion is solved in closed form, block by block (:meth:`_run_regimes`): while only the
+    upper bound U bites, x_t = f_t - M_t with f the free solution from the last restart and
+    M_t = max(a M_{t-1}, f_t - U) = a^t · max(0, running max of (f_s - U) a^-s), a running
+    maximum numpy computes at once; symmetrically for the lower bound; the solution switches
+    sides where it would cross the other bound. Its cost grows with the number of such
+    switches (tens on NinaPro), not with the number of clipped samples (thousands): 2-4x
+    faster there than stepping through them. Other a (never seen in a fitted filter) step in
+    Python from a sample where u leaves the bounds until the clipped state has rejoined u to
+    within ``SYNC``. Both agree with the literal loop to rounding (1e-15).
     """
 
     SYNC = 1e-13  # |x - u| below which x is taken to have rejoined the unclipped solution
+    _MAX_BLOCK = 4096
+    _FIRST_BLOCK = 32
 
     def __init__(self, a_head: np.ndarray, a: float, v: np.ndarray):
         self._a_head = [float(x) for x in a_head]
@@ -221,6 +251,76 @@ class ColumnRecursion:
     def run(self, lower: float, upper: float) -> np.ndarray:
         """(T,) clipped states for bounds [lower, upper]."""
         lower, upper = float(lower), float(upper)
+        if 0.0 < self._a < 1.0 and lower < upper:
+            return self._run_regimes(lower, upper)
+        return self._run_stepwise(lower, upper)
+
+    def _powers(self) -> tuple[np.ndarray, np.ndarray]:
+        if not hasattr(self, "_pow"):
+            block = int(min(self._MAX_BLOCK, max(16.0, 150.0 / -np.log10(self._a))))
+            self._pow = self._a ** np.arange(block, dtype=np.float64)  # a^k, k < block
+            self._ipow = 1.0 / self._pow  # a^-k <= 1e150
+        return self._pow, self._ipow
+
+    def _run_regimes(self, lower: float, upper: float) -> np.ndarray:
+        u = self.unclipped
+        n = len(u)
+        out = u.copy()
+        outside = (u > upper) | (u < lower)
+        if not outside.any():
+            return out
+        a, a_head, v = self._a, self._a_head, self._v
+        head = len(a_head)
+        first = t = int(np.argmax(outside))
+        x = float(u[t - 1]) if t > 0 else 0.0  # until here x has followed u
+        while t < min(head, n):  # the gain-converging steps, literally
+            x = a_head[t] * x + v[t]
+            x = upper if x > upper else max(x, lower)
+            out[t] = x
+            t += 1
+        if t >= n:
+            return out
+        pw, ipw = self._powers()
+        block = len(pw)
+        # Restart at s with the exact state x_s: f_t = u_t - a^(t-s) (u_s - x_s) is the free
+        # solution from there; side +1 solves for the upper bound alone, -1 the lower.
+        s = t - 1
+        x_s = x if t > first else float(u[s])
+        offset = float(u[s]) - x_s
+        side = 1 if u[max(t, first)] > upper else -1
+        carry, start, size = 0.0, t, self._FIRST_BLOCK
+        while start < n:
+            stop = min(n, start + size)
+            size = min(block, 4 * size)
+            m = stop - start
+            f = u[start:stop]
+            if offset != 0.0:
+                f = f - (offset * a ** (start - s)) * pw[:m]
+            if side > 0:
+                excess = f - upper
+                corr = pw[:m] * np.maximum(a * carry, np.maximum.accumulate(excess * ipw[:m]))
+                x = np.where(corr <= excess, upper, np.minimum(f - corr, upper))
+                cross = x < lower
+            else:
+                excess = lower - f
+                corr = pw[:m] * np.maximum(a * carry, np.maximum.accumulate(excess * ipw[:m]))
+                x = np.where(corr <= excess, lower, np.maximum(f + corr, lower))
+                cross = x > upper
+            if cross.any():  # the other bound bites: restart from it on that side
+                j = int(np.argmax(cross))
+                out[start : start + j] = x[:j]
+                t = start + j
+                bound = lower if side > 0 else upper
+                out[t] = bound
+                s, offset = t, float(u[t]) - bound
+                side, carry, start, size = -side, 0.0, t + 1, self._FIRST_BLOCK
+                continue
+            out[start:stop] = x
+            carry = float(corr[-1])
+            start = stop
+        return out
+
+    def _run_stepwise(self, lower: float, upper: float) -> np.ndarray:
         u = self.unclipped
         out = u.copy()
         outside = np.flatnonzero((u > upper) | (u < lower))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ..decoder import Decoder
@@ -38,7 +40,8 @@ def split_trials(
     return train_array, test_array
 
 
-def fit_on_split(session: Session, *, channels: int = 48, seed: int = 0) -> tuple[
+def fit_on_split(session: Session, *, channels: int = 48, seed: int = 0,
+                 exclude: Sequence[int] = ()) -> tuple[
         Decoder, np.ndarray, np.ndarray]:
     """Split the trials (:func:`split_trials`) and fit a decoder on the training half.
 
@@ -51,4 +54,4 @@ def fit_on_split(session: Session, *, channels: int = 48, seed: int = 0) -> tupl
     train, test = split_trials(session, seed)
     if len(train) == 0:
         raise ValueError("split: no movement has 2 or more trials, so nothing to train on")
-    return Decoder(channels=channels).fit(session, train), train, test
+    return Decoder(channels=channels, exclude=exclude).fit(session, train), train, test

@@ -34,7 +34,8 @@ class EmgFeatures:
     """Causal streaming EMG feature extractor.
 
     Args:
-        rate_hz: raw sample rate (above 750 Hz, for the 375 Hz low-pass).
+        rate_hz: raw sample rate (above 360 Hz, for the 180 Hz notch; the 375 Hz low-pass
+            only above 750 Hz).
         channels: number of raw channels C.
         block_samples: raw samples handled at once inside :meth:`process`; bounds the working
             memory (about ``block_samples * n_features * 24`` bytes) and never changes results.

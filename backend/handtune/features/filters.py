@@ -25,13 +25,16 @@ NEURAL_HIGHPASS_ORDER = 4
 def emg_filter_parts(rate_hz: float) -> dict[str, np.ndarray]:
     """The EMG filter's stages by name (``highpass``, ``lowpass``, ``notch60``, ...).
 
+    At rates of 750 Hz and below the 375 Hz low-pass is left out: the signal holds nothing
+    above its Nyquist frequency anyway (e.g. 500 Hz EMG, band-limited by its amplifier).
+
     Returns:
         name -> (n_sections, 6) SOS array at ``rate_hz``.
     Raises:
-        ValueError: a corner or notch is not below the Nyquist frequency of ``rate_hz``.
+        ValueError: a notch is not below the Nyquist frequency of ``rate_hz``.
     """
     nyquist = rate_hz / 2.0
-    highest = max(EMG_LOWPASS_HZ, *EMG_NOTCHES_HZ)
+    highest = max(EMG_NOTCHES_HZ)
     if not highest < nyquist:
         raise ValueError(
             f"rate_hz: {rate_hz} Hz is too low for the EMG filters "
@@ -41,10 +44,11 @@ def emg_filter_parts(rate_hz: float) -> dict[str, np.ndarray]:
         "highpass": scipy.signal.butter(
             EMG_HIGHPASS_ORDER, EMG_HIGHPASS_HZ, "highpass", fs=rate_hz, output="sos"
         ),
-        "lowpass": scipy.signal.butter(
-            EMG_LOWPASS_ORDER, EMG_LOWPASS_HZ, "lowpass", fs=rate_hz, output="sos"
-        ),
     }
+    if EMG_LOWPASS_HZ < nyquist:
+        parts["lowpass"] = scipy.signal.butter(
+            EMG_LOWPASS_ORDER, EMG_LOWPASS_HZ, "lowpass", fs=rate_hz, output="sos"
+        )
     for f0 in EMG_NOTCHES_HZ:
         b, a = scipy.signal.iirnotch(f0, NOTCH_Q, fs=rate_hz)
         parts[f"notch{f0:g}"] = scipy.signal.tf2sos(b, a)
@@ -55,7 +59,8 @@ def emg_sos(rate_hz: float) -> np.ndarray:
     """The whole EMG filter (high-pass, low-pass, notches in that order) as one SOS cascade.
 
     Returns:
-        (7, 6) SOS array: 3 high-pass, 1 low-pass and 3 notch sections.
+        (7, 6) SOS array: 3 high-pass, 1 low-pass and 3 notch sections (6 at 750 Hz and
+        below, without the low-pass).
     """
     return np.concatenate(list(emg_filter_parts(rate_hz).values()), axis=0)
 

@@ -22,7 +22,9 @@ from typing import Any
 
 import numpy as np
 
-FRAME_RATE_HZ = 30
+from handtune.session import RATE_HZ
+
+FRAME_RATE_HZ = int(RATE_HZ)  # an int: frame instants are exact fractions of the raw rate
 WINDOW_FRAMES = 9  # 300 ms at 30 Hz
 
 

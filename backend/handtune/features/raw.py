@@ -39,7 +39,6 @@ raw rates, the feature settings, and the counts of non-finite raw samples and af
 
 from __future__ import annotations
 
-import json
 import os
 import zipfile
 import zlib
@@ -54,7 +53,20 @@ from handtune.features.emg import EmgFeatures
 from handtune.features.framing import FRAME_RATE_HZ, FrameSchedule
 from handtune.features.names import feature_kinds, feature_names
 from handtune.features.neural import NeuralFeatures, split_spikes
-from handtune.session import DEFAULT_MAX_BYTES, Session, SessionError
+from handtune.session import (
+    DEFAULT_MAX_BYTES,
+    DEFAULT_MEMORY_BYTES,
+    MAX_NAME_CHARS,
+    PY_STR_BYTES,
+    MemoryPlan,
+    Session,
+    SessionError,
+    TooLarge,
+    check_zip_members,
+    human_bytes,
+    not_a_zip,
+    parse_meta,
+)
 
 RAW_KEYS = (
     "emg",
@@ -89,6 +101,8 @@ def raw_to_session(
     *,
     chunk_s: float = 0.25,
     neural_options: Mapping[str, Any] | None = None,
+    memory_bytes: int | None = DEFAULT_MEMORY_BYTES,
+    stream_bytes: int | None = None,
 ) -> Session:
     """Turn a raw session into a format-1 session of 30 Hz features.
 
@@ -100,18 +114,26 @@ def raw_to_session(
         chunk_s: seconds of raw signal read at once.
         neural_options: ``threshold``, ``rms_tau_s``, ``settle_s`` for
             :class:`~handtune.features.NeuralFeatures`.
+        memory_bytes: what the conversion may allocate (:func:`plan_raw`: the features, the
+            names, the working buffers, the arrays read whole), checked from the shapes before
+            anything big is read; None: no budget.
+        stream_bytes: how many bytes of raw signal (``emg`` and ``neural`` as declared) may be
+            streamed through the filters; None: no limit (an upload sets one).
     Returns:
         The validated :class:`~handtune.session.Session`.
     Raises:
         RawFormatError: a key is missing, unknown or malformed.
+        TooLarge: the conversion would need more than ``memory_bytes``, or the signals are
+            longer than ``stream_bytes``.
         SessionError: the result is not a valid session (e.g. kinematics outside [-1, 1]).
     """
     options = dict(neural_options or {})
+    limits = (memory_bytes, stream_bytes)
     try:
         if isinstance(source, Mapping):
-            return _convert(_MappingSource(source), progress, chunk_s, options)
+            return _convert(_MappingSource(source), progress, chunk_s, options, limits)
         with _NpzSource(Path(source)) as npz:
-            return _convert(npz, progress, chunk_s, options)
+            return _convert(npz, progress, chunk_s, options, limits)
     except SessionError:
         raise
     except ValueError as exc:  # a rate the filters or the frame clock cannot take
@@ -119,7 +141,8 @@ def raw_to_session(
 
 
 # -- the conversion -------------------------------------------------------------------------
-def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: dict) -> Session:
+def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: dict,
+             limits: tuple[int | None, int | None] = (DEFAULT_MEMORY_BYTES, None)) -> Session:
     unknown = sorted(set(src.keys()) - set(RAW_KEYS))
     if unknown:
         raise RawFormatError(f"{unknown[0]}: unknown key (expected some of {', '.join(RAW_KEYS)})")
@@ -132,10 +155,9 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
         if key not in has:
             raise RawFormatError(f"{key}: missing key")
 
-    kinematics = _matrix(src, "kinematics")
+    kin_shape = _declared_matrix(src, "kinematics")
     kin_rate = _rate(src, "kinematics_rate_hz")
-    dof_names = _strings(src, "dof_names")
-    n_frames = [int(np.floor(len(kinematics) / kin_rate * FRAME_RATE_HZ + _TIME_EPS))]
+    n_frames = [int(np.floor(kin_shape[0] / kin_rate * FRAME_RATE_HZ + _TIME_EPS))]
 
     emg_shape = neural_shape = None
     if "emg" in has:
@@ -158,13 +180,7 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
         n_electrodes = _integer(src, "neural_electrodes")
         if "neural_rate_hz" in has:
             neural_rate = _rate(src, "neural_rate_hz")
-        duration = _rate(src, "duration_s") if "duration_s" in has else len(kinematics) / kin_rate
-        try:
-            spikes = split_spikes(
-                _vector(src, "spike_times"), _vector(src, "spike_electrodes"), n_electrodes
-            )
-        except ValueError as exc:
-            raise RawFormatError(str(exc)) from None
+        duration = _rate(src, "duration_s") if "duration_s" in has else kin_shape[0] / kin_rate
         neural_shape = (round(duration * neural_rate), n_electrodes)
         with _about("neural_rate_hz"):
             n_frames.append(FrameSchedule(neural_rate).frames_within(neural_shape[0]))
@@ -174,6 +190,17 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
 
     n_neural = neural_shape[1] if neural_shape else 0
     n_emg = emg_shape[1] if emg_shape else 0
+    rates = {"emg": emg_rate if emg_shape else 0.0, "neural": neural_rate}
+    emg_block = plan_raw(src, t, n_emg, n_neural, rates, chunk_s, limits)
+    kinematics = _matrix(src, "kinematics")
+    dof_names = _strings(src, "dof_names")
+    if "spike_times" in has and "neural" not in has:
+        try:
+            spikes = split_spikes(
+                _vector(src, "spike_times"), _vector(src, "spike_electrodes"), n_neural
+            )
+        except ValueError as exc:
+            raise RawFormatError(str(exc)) from None
     names = _channel_names(src, n_neural, n_emg)
     kinds = feature_kinds(n_emg, n_neural)
     features = np.zeros((t, len(kinds)))
@@ -210,7 +237,7 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
             "bad_frames": extractor.bad_frames_,
         }
     if emg_shape:
-        extractor_emg = EmgFeatures(emg_rate, n_emg)
+        extractor_emg = EmgFeatures(emg_rate, n_emg, block_samples=emg_block)
         _fill(features[:, n_neural:], src, "emg", emg_rate, chunk_s, extractor_emg, advance)
         meta["emg_rate_hz"] = emg_rate
         meta["features"]["emg"] = {
@@ -239,6 +266,11 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
     movements = _strings(src, "trial_movements") if "trial_movements" in has else None
     if movements is not None and len(movements) != len(bounds):
         raise RawFormatError(f"trial_movements: {len(movements)} labels for {len(bounds)} trials")
+    if not keep.any():
+        raise RawFormatError(
+            f"trial_bounds_s: all {len(bounds)} trials fall outside the recording "
+            f"({t / FRAME_RATE_HZ:.3f} s of frames), so the session would have no trials"
+        )
     if not keep.all():
         meta["dropped_trials"] = int((~keep).sum())  # they fell outside the recording
         bounds = bounds[keep]
@@ -247,6 +279,7 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
 
     if progress is not None:
         progress(1.0)
+    features.flags.writeable = False  # the Session owns it as it is, without a private copy
     return Session(
         features=features,
         kinematics=resampled,
@@ -258,6 +291,88 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
         trial_movements=movements,
         meta=meta,
     )
+
+
+EMG_BLOCK_BYTES = 32 * 1024**2  # one block of rectified EMG features inside EmgFeatures
+_NAME_BYTES = 48  # a feature name's characters ("emg12-emg31") beyond PY_STR_BYTES, U array
+
+
+def plan_raw(src: _Source, t: int, n_emg: int, n_neural: int, rates: dict[str, float],
+             chunk_s: float, limits: tuple[int | None, int | None]) -> int:
+    """Check what converting ``src`` will allocate (docs/formats.md, "Memory budget") from the
+    declared shapes, before anything big is read: the (t, F) float64 features, F names and
+    kinds, the EMG and neural working buffers per chunk, the arrays read whole (kinematics,
+    trial bounds, spikes, strings) with their float64 copies, the resampled cue; and the bytes
+    of raw signal streamed. Raises :class:`~handtune.session.TooLarge`; returns the EMG block
+    size (raw samples per block of :class:`EmgFeatures`, which bounds its working memory and
+    never changes its results)."""
+    memory_bytes, stream_bytes = limits
+    plan = MemoryPlan(memory_bytes)
+    n_pairs = n_emg * (n_emg - 1) // 2
+    f_emg = n_emg + n_pairs
+    f = n_neural + f_emg
+    plan.add("features", t * f * 8,
+             f"the features ({t} frames x {f} columns: {n_neural} neural, {n_emg} EMG and "
+             f"{n_pairs} EMG pairs, float64)")
+    name_chars = MAX_NAME_CHARS if "channel_names" in src.keys() else _NAME_BYTES  # noqa: SIM118
+    plan.add("channel_names", f * (PY_STR_BYTES + 8 + 4 * min(name_chars, 2 * MAX_NAME_CHARS)),
+             f"{f} feature names and kinds")
+    streamed = 0
+    block = 2048
+    for key, columns in (("emg", n_emg), ("neural", n_neural if "neural" in src.keys() else 0)):  # noqa: SIM118
+        if not columns:
+            continue
+        rows = max(1, int(chunk_s * rates[key]))
+        n_rows = src.shape(key)[0]
+        itemsize = src.dtype(key).itemsize
+        streamed += n_rows * columns * itemsize
+        if src.fortran(key) and columns > 1:
+            plan.add(key, n_rows * columns * itemsize, f"the Fortran-ordered {key} read whole")
+        per_frame = int(np.ceil(rates[key] / FRAME_RATE_HZ)) + 1
+        frames = rows // max(per_frame - 1, 1) + 2
+        if key == "emg":
+            block = int(min(2048, max(1, EMG_BLOCK_BYTES // (8 * f_emg))))
+            work = (8 * f_emg * (min(block, rows) + per_frame + 5 * frames + 20)
+                    + 8 * rows * columns * 4)
+            plan.add(key, work, f"the EMG working buffers ({f_emg} features per raw sample)")
+        else:
+            plan.add(key, 8 * rows * columns * 6 + 8 * frames * columns * 4,
+                     "the neural working buffers")
+    if "spike_times" in src.keys() and "neural" not in src.keys():  # noqa: SIM118
+        spikes = int(np.prod(src.shape("spike_times"), dtype=np.int64))
+        plan.add("spike_times", spikes * 72 + n_neural * 160,
+                 f"{spikes} spikes split over {n_neural} electrodes")
+        plan.add("neural_electrodes", 3 * 8 * (t + 1) * n_neural,
+                 f"spike counts and rates ({t} frames x {n_neural} electrodes)")
+    for key in ("kinematics", "trial_bounds_s", "dof_names", "trial_movements",
+                "channel_names", "meta", "spike_times", "spike_electrodes"):
+        if key not in src.keys():  # noqa: SIM118
+            continue
+        shape, dtype = src.shape(key), src.dtype(key)
+        n = int(np.prod(shape, dtype=np.int64))
+        if not src.resident(key):
+            plan.add(key, n * dtype.itemsize, f"{key} read whole ({shape}, {dtype})")
+        if dtype.kind == "U":
+            chars = dtype.itemsize // 4
+            limit = 1024**2 if key == "meta" else MAX_NAME_CHARS
+            if chars > limit:
+                raise RawFormatError(f"{key}: strings of up to {chars} characters declared, "
+                                     f"more than the {limit} allowed")
+            plan.add(key, n * (PY_STR_BYTES + chars) * (16 if key == "meta" else 1),
+                     f"{key} as Python strings")
+        elif dtype.kind in "fiub":
+            plan.add(key, n * 9, f"{key} as float64 and its checks")
+    if "kinematics" in src.keys():  # noqa: SIM118
+        d = src.shape("kinematics")[1] if len(src.shape("kinematics")) == 2 else 1
+        plan.add("kinematics", 3 * 8 * t * d, f"the cue resampled to {t} frames")
+    plan.check()
+    if stream_bytes is not None and streamed > stream_bytes:
+        key = "neural" if "neural" in src.keys() else "emg"  # noqa: SIM118
+        raise TooLarge(f"{key}: the raw signals declare {human_bytes(streamed)} ({streamed} "
+                       f"bytes), more than the {human_bytes(stream_bytes)} of raw signal an "
+                       "upload may stream through the filters (docs/formats.md, \"Memory "
+                       "budget\")")
+    return block
 
 
 @contextmanager
@@ -317,6 +432,16 @@ def _shape2(src: _Source, key: str) -> tuple[int, int]:
     return int(shape[0]), int(shape[1])
 
 
+def _declared_matrix(src: _Source, key: str) -> tuple[int, int]:
+    """A 2-D numeric member's declared shape (its header), checked before it is read."""
+    shape, dtype = src.shape(key), src.dtype(key)
+    if len(shape) != 2:
+        raise RawFormatError(f"{key}: expected a 2-D array, got shape {tuple(shape)}")
+    if dtype.kind not in "fiu":
+        raise RawFormatError(f"{key}: expected a numeric array, got dtype {dtype}")
+    return int(shape[0]), int(shape[1])
+
+
 def _matrix(src: _Source, key: str) -> np.ndarray:
     value = src.get(key)
     if value.ndim != 2:
@@ -339,6 +464,9 @@ def _vector(src: _Source, key: str) -> np.ndarray:
 
 
 def _scalar(src: _Source, key: str) -> float:
+    if int(np.prod(src.shape(key), dtype=np.int64)) != 1:  # never read a big "scalar"
+        raise RawFormatError(f"{key}: expected a number, got {src.dtype(key)} of shape "
+                             f"{tuple(src.shape(key))}")
     value = src.get(key)
     if value.shape != () or value.dtype.kind not in "fiu":
         raise RawFormatError(f"{key}: expected a number, got {value.dtype} of shape {value.shape}")
@@ -376,10 +504,7 @@ def _meta(src: _Source) -> dict[str, Any]:
     value = src.get("meta")
     if value.shape != () or value.dtype.kind != "U":
         raise RawFormatError("meta: expected a scalar JSON string")
-    try:
-        meta = json.loads(str(value))
-    except json.JSONDecodeError as exc:
-        raise RawFormatError(f"meta: not valid JSON: {exc}") from None
+    meta = parse_meta(str(value), RawFormatError)
     if not isinstance(meta, dict):
         raise RawFormatError("meta: expected a JSON object")
     return meta
@@ -402,6 +527,14 @@ class _Source:
     def chunks(self, key: str, rows: int) -> Iterator[np.ndarray]:
         raise NotImplementedError
 
+    def fortran(self, key: str) -> bool:
+        """Whether the member must be read whole to be streamed (column-major in a file)."""
+        return False
+
+    def resident(self, key: str) -> bool:
+        """Whether the value is in memory already (reading it allocates nothing)."""
+        return False
+
 
 class _MappingSource(_Source):
     def __init__(self, mapping: Mapping[str, Any]) -> None:
@@ -417,6 +550,9 @@ class _MappingSource(_Source):
     def dtype(self, key: str) -> np.dtype:
         value = self._mapping[key]
         return np.dtype(value.dtype) if hasattr(value, "dtype") else np.asarray(value).dtype
+
+    def resident(self, key: str) -> bool:
+        return isinstance(self._mapping[key], np.ndarray)
 
     def get(self, key: str) -> np.ndarray:
         value = np.asarray(self._mapping[key])
@@ -438,12 +574,14 @@ class _NpzSource(_Source):
     """A raw ``.npz`` read member by member; 2-D C-ordered members stream row blocks."""
 
     def __init__(self, path: Path) -> None:
+        if path.is_file():
+            check_zip_members(path, RawFormatError)
         try:
             self._zip = zipfile.ZipFile(path)
         except FileNotFoundError:
             raise RawFormatError(f"{path.name}: no such file") from None
         except (zipfile.BadZipFile, OSError) as exc:
-            raise RawFormatError(f"{path.name}: not a .npz (zip) file: {exc}") from None
+            raise RawFormatError(f"{path.name}: {not_a_zip(path, exc)}") from None
         self._headers: dict[str, tuple[tuple[int, ...], bool, np.dtype]] = {}
         for info in self._zip.infolist():
             if not info.filename.endswith(".npy"):
@@ -466,6 +604,9 @@ class _NpzSource(_Source):
 
     def dtype(self, key: str) -> np.dtype:
         return self._headers[key][2]
+
+    def fortran(self, key: str) -> bool:
+        return self._headers[key][1]
 
     def get(self, key: str) -> np.ndarray:
         shape, _, dtype = self._headers[key]

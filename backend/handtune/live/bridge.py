@@ -14,20 +14,18 @@ from __future__ import annotations
 
 import secrets
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any, Protocol
-
-import numpy as np
 
 from ..decoder import Decoder, default_parameters
 from ..evaluate.metrics import HOLD_WINDOW
-from ..movements import MOVEMENTS_16, movement_target
+from ..movements import movement_target
 from ..params import ParamSet
-from ..session import DOF_NAMES, Session
+from ..session import Session
 from .control import DEFAULT_TOP_SPEED, LiveParams
 from .service import LiveError, LiveService
-from .sources import LslSource, ReplaySource, SimulatorSource, movement_programme
+from .specs import movements_for
 from .task import TaskConfig
-from .tick import Source
 
 ParamListener = Callable[[str, ParamSet], None]
 
@@ -46,26 +44,27 @@ class ParamStore(Protocol):
 
     def decoder_model(self, ident: str) -> Decoder: ...
 
+    def decoder_path(self, ident: str) -> Path: ...
+
+    def session_path(self, ident: str) -> Path: ...
+
     def params(self, decoder_id: str, version: int | None = None) -> ParamSet: ...
 
 
-def movements_for(decoder: Decoder) -> list[tuple[str, np.ndarray]]:
-    """The paper's 16 task movements that this decoder's DOFs can show."""
-    return [(label, d) for label, d in MOVEMENTS_16
-            if all(DOF_NAMES[j] in decoder.dof_names_ for j in d.nonzero()[0])]
-
-
 class LiveBridge:
-    """Stored decoders and parameters -> the :class:`LiveService`'s loop and tasks.
+    """Stored decoders and parameters -> the live loop and the tasks.
 
     Args:
-        service: the live service (the loop, its sinks, the tasks).
+        service: what runs the loop: a :class:`LiveService` in this process or a
+            :class:`~handtune.live.process.LiveProcess` (the same calls, in a process of its
+            own so that no request can starve the loop).
         store: where decoders, sessions and parameter versions come from.
     """
 
-    def __init__(self, service: LiveService, store: ParamStore):
+    def __init__(self, service: LiveService | Any, store: ParamStore):
         self.service = service
         self.store = store
+        self.virtual = LiveService()  # virtual-clock tasks: as fast as the CPU allows, here
         self._subscribed = False
 
     # -- lifecycle (the app's lifespan) -----------------------------------------------------------
@@ -83,6 +82,7 @@ class LiveBridge:
             self.store.busy_checks.remove(self._in_use)
             self._subscribed = False
         self.service.shutdown()
+        self.virtual.shutdown()
 
     def _in_use(self, subjects: Sequence[str]) -> str | None:
         """Why a delete of ``subjects`` (session and decoder ids) must wait, or None."""
@@ -96,10 +96,10 @@ class LiveBridge:
         return None
 
     def _params_changed(self, decoder_id: str, params: ParamSet) -> None:
-        loop = self.service.running_loop()
-        if loop is not None:
+        top_speed = self.service.top_speed
+        if top_speed is not None:
             self.service.params_changed(
-                decoder_id, LiveParams.from_params(params, top_speed=loop.params.top_speed))
+                decoder_id, LiveParams.from_params(params, top_speed=top_speed))
 
     # -- the loop ---------------------------------------------------------------------------------
     def start_loop(self, decoder_id: str, source: Mapping[str, Any], *,
@@ -108,20 +108,24 @@ class LiveBridge:
         """Run ``decoder_id``'s current parameters on the source a spec describes."""
         decoder = self.store.decoder_model(decoder_id)
         params = self.store.params(decoder_id)
-        built, info = self.build_source(source, decoder_id, decoder)
-        status = self.service.start(decoder_id, decoder,
-                                    LiveParams.from_params(params, top_speed=top_speed),
-                                    built, source_info=info, lsl_outlet=lsl_outlet)
+        spec, info = self.resolve_source(source, decoder_id, decoder)
+        status = self.service.start_spec(
+            decoder_id, str(self.store.decoder_path(decoder_id)),
+            LiveParams.from_params(params, top_speed=top_speed), spec, source_info=info,
+            lsl_outlet=lsl_outlet)
         latest = self.store.params(decoder_id)  # a change that landed while we were starting
         if latest.version != params.version:
             self.service.params_changed(
                 decoder_id, LiveParams.from_params(latest, top_speed=top_speed))
         return status
 
-    def build_source(self, spec: Mapping[str, Any], decoder_id: str, decoder: Decoder, *,
-                     programme: bool | None = None) -> tuple[Source, dict[str, Any]]:
-        """The source a spec asks for (``{"kind": "replay" | "simulator" | "lsl", ...}``),
-        checked against the decoder's channels, and its description for the status."""
+    def resolve_source(self, spec: Mapping[str, Any], decoder_id: str, decoder: Decoder, *,
+                       programme: bool | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """A request's source (``{"kind": "replay" | "simulator" | "lsl" | "lsl-raw", ...}``)
+        checked
+        against the decoder's channels and resolved to files and values
+        (:func:`~handtune.live.specs.make_source` builds it), and its description for the
+        status."""
         session_id = self.store.get_decoder(decoder_id).get("session")
         n = len(decoder.baseline_)
         kind = spec.get("kind")
@@ -130,30 +134,31 @@ class LiveBridge:
             if sid is None:
                 raise LiveError(409, f"source.session: decoder {decoder_id} has no stored "
                                      "session; give the session to replay")
-            session = self.store.load_session(sid)
-            if session.n_channels != n:
-                raise LiveError(422, f"source.session: {sid} has {session.n_channels} "
+            row = self.store.get_session(sid)
+            if row["n_channels"] != n:
+                raise LiveError(422, f"source.session: {sid} has {row['n_channels']} "
                                      f"channels, decoder {decoder_id} expects {n}")
             loop = bool(spec.get("loop", True))
-            return ReplaySource.from_session(session, loop=loop), {
-                "kind": "replay", "session": sid, "n_samples": session.n_samples, "loop": loop}
+            return ({"kind": "replay", "session_path": str(self.store.session_path(sid)),
+                     "loop": loop},
+                    {"kind": "replay", "session": sid, "n_samples": row["n_samples"],
+                     "loop": loop})
         if kind == "simulator":
-            return self._simulator(spec, decoder_id, decoder, session_id, n, programme)
-        if kind == "lsl":
+            return self._simulator(spec, decoder_id, session_id, n, programme)
+        if kind in ("lsl", "lsl-raw"):  # lsl-raw: raw EMG / neural streams -> features
             name, stream_type = spec.get("name"), spec.get("type")
             if (name is None) == (stream_type is None):
                 raise LiveError(422, "source: give exactly one of name or type for an LSL "
                                      "stream")
-            source = LslSource(n, name=name, stream_type=stream_type,
-                               timeout_s=spec.get("timeout_s", 5.0),
-                               max_backlog=spec.get("max_backlog", 3))
-            return source, {"kind": "lsl", "name": name, "type": stream_type}
-        raise LiveError(422, f"source.kind: unknown {kind!r} (expected replay, simulator or "
-                             "lsl)")
+            return ({"kind": kind, "name": name, "type": stream_type,
+                     "timeout_s": spec.get("timeout_s", 1.0),
+                     "max_backlog": spec.get("max_backlog", 3)},
+                    {"kind": kind, "name": name, "type": stream_type})
+        raise LiveError(422, f"source.kind: unknown {kind!r} (expected replay, simulator, "
+                             "lsl or lsl-raw)")
 
-    def _simulator(self, spec: Mapping[str, Any], decoder_id: str, decoder: Decoder,
-                   session_id: str | None, n: int,
-                   programme: bool | None) -> tuple[Source, dict[str, Any]]:
+    def _simulator(self, spec: Mapping[str, Any], decoder_id: str, session_id: str | None,
+                   n: int, programme: bool | None) -> tuple[dict[str, Any], dict[str, Any]]:
         from ..simulate import PRESETS, Participant  # the simulator only when asked for
 
         preset, seed = spec.get("preset"), spec.get("seed")
@@ -173,18 +178,18 @@ class LiveBridge:
             raise LiveError(422, f"source: participant {preset}/{seed} gives "
                                  f"{participant.n_channels} channels, decoder {decoder_id} "
                                  f"expects {n}")
-        use_programme = spec.get("programme", True) if programme is None else programme
-        shown = movements_for(decoder)
-        correction, integral = spec.get("correction", 0.3), spec.get("integral", 0.0)
-        source = SimulatorSource(
-            participant, decoder.dof_names_, seed=spec.get("stream_seed", 0),
-            reaction=spec.get("reaction_ticks"), correction=correction, integral=integral,
-            programme=(movement_programme(shown, rate_hz=decoder.rate_hz_)
-                       if use_programme and shown else None),
-        )
-        return source, {"kind": "simulator", "preset": preset, "seed": int(seed),
-                        "reaction_ticks": source.reaction, "correction": correction,
-                        "integral": integral, "programme": use_programme}
+        resolved = {
+            "kind": "simulator", "preset": preset, "seed": int(seed),
+            "stream_seed": spec.get("stream_seed", 0),
+            "reaction_ticks": spec.get("reaction_ticks"),
+            "correction": spec.get("correction", 0.3), "integral": spec.get("integral", 0.0),
+            "programme": bool(spec.get("programme", True) if programme is None else programme),
+        }
+        reaction = resolved["reaction_ticks"]
+        info = {**{k: resolved[k] for k in ("kind", "preset", "seed", "correction",
+                                             "integral", "programme")},
+                "reaction_ticks": participant.lag_samples if reaction is None else reaction}
+        return resolved, info
 
     # -- hand-matching tasks ----------------------------------------------------------------------
     def condition_params(self, name: str, decoder_id: str, decoder: Decoder,
@@ -226,10 +231,9 @@ class LiveBridge:
         if decoder_id is None:
             raise LiveError(422, "decoder: no live loop is running; say which decoder to use")
         decoder = self.store.decoder_model(decoder_id)
-        loop = service.running_loop()
-        top_speed = (loop.params.top_speed if loop is not None and running == decoder_id
-                     else DEFAULT_TOP_SPEED)
-        current = LiveParams.from_params(self.store.params(decoder_id), top_speed=top_speed)
+        top_speed = service.top_speed if running == decoder_id else None
+        current = LiveParams.from_params(self.store.params(decoder_id),
+                                         top_speed=top_speed or DEFAULT_TOP_SPEED)
         params = {c: self.condition_params(c, decoder_id, decoder, current) for c in conditions}
         try:
             config = TaskConfig(
@@ -240,18 +244,26 @@ class LiveBridge:
             )
         except ValueError as exc:
             raise LiveError(422, str(exc)) from None
+        path = str(self.store.decoder_path(decoder_id))
         spec = source or {"kind": "simulator", "programme": False}
         if clock == "virtual":
-            if spec.get("kind") == "lsl":
+            if spec.get("kind") in ("lsl", "lsl-raw"):
                 raise LiveError(422, "source: an LSL stream runs in real time; use clock "
                                      "'real'")
-            built, _ = self.build_source(spec, decoder_id, decoder, programme=False)
-            return service.start_task(decoder_id, decoder, config, params, clock="virtual",
-                                      source_factory=lambda: built)
+            resolved, _ = self.resolve_source(spec, decoder_id, decoder, programme=False)
+            return self.virtual.start_task_spec(decoder_id, path, config, params,
+                                                clock="virtual", source=resolved)
         if running is None:
-            built, info = self.build_source(spec, decoder_id, decoder, programme=False)
-            service.start(decoder_id, decoder, current, built, source_info=info)
-        return service.start_task(decoder_id, decoder, config, params, clock="real")
+            resolved, info = self.resolve_source(spec, decoder_id, decoder, programme=False)
+            service.start_spec(decoder_id, path, current, resolved, source_info=info)
+        return service.start_task_spec(decoder_id, path, config, params, clock="real")
+
+    def task(self, task_id: str) -> dict[str, Any]:
+        """A task's state, wherever it runs."""
+        try:
+            return self.virtual.task(task_id)
+        except LiveError:
+            return self.service.task(task_id)
 
     @staticmethod
     def _task_movements(labels: Sequence[str] | None,

@@ -1,8 +1,14 @@
-"""Position / velocity control of each DOF (docs/design.md, "Control"; George et al., sec. 2.11).
+"""Control of each DOF (docs/design.md, "Control"; George et al., sec. 2.11): position,
+velocity, leaky and latching.
 
 The command is the hand's position in [-1, 1]. A position DOF takes the modified output as its
 command; a velocity DOF integrates it, ``command += output * top_speed * dt``, so an output of 1
-drives the DOF through ``top_speed`` full ranges per second.
+drives the DOF through ``top_speed`` full ranges per second. A leaky DOF integrates with a
+leak back to rest, ``command += (output * top_speed - leak * command) * dt`` (steady state
+``output * top_speed / leak``: with leak = top_speed, a position command smoothed with time
+constant 1/leak); a latching DOF follows the output away from rest and holds the furthest
+deflection when the output falls back (a grip stays closed without effort) until an output
+of the other sign takes the command there.
 """
 
 from __future__ import annotations
@@ -12,11 +18,24 @@ import dataclasses
 import numpy as np
 
 from ..decoder import effective_gains, state_bounds
-from ..params import MODES, POSITION, VELOCITY, ParamSet
+from ..decoder.stages import COMPETITION_MAX, LATCH_MAX
+from ..params import DEFAULT_LEAK, LATCHING, LEAK_MAX, LEAKY, MODES, POSITION, VELOCITY, ParamSet
 
-__all__ = ["MODES", "POSITION", "VELOCITY", "LiveParams", "control_step"]
+__all__ = ["LATCHING", "LEAKY", "MODES", "POSITION", "VELOCITY", "LiveParams", "control_step",
+           "latching_step"]
 
 DEFAULT_TOP_SPEED = 1.0  # full ranges per second at output 1
+
+
+def latching_step(command: np.ndarray, output: np.ndarray) -> np.ndarray:
+    """Latching control: the output where it leads further from rest than the command in
+    the command's direction (or the command is at rest), or has the other sign; else the
+    command is held (an output of 0, or one falling back towards rest)."""
+    further = (output != 0.0) & (
+        (command == 0.0) | ((np.sign(output) == np.sign(command))
+                            & (np.abs(output) > np.abs(command))))
+    reversed_ = (output != 0.0) & (command != 0.0) & (np.sign(output) != np.sign(command))
+    return np.where(further | reversed_, output, command)
 
 
 def control_step(
@@ -25,6 +44,10 @@ def control_step(
     velocity: np.ndarray,
     top_speed: float,
     dt: float,
+    *,
+    leaky: np.ndarray | None = None,
+    latching: np.ndarray | None = None,
+    leak: np.ndarray | float = DEFAULT_LEAK,
 ) -> np.ndarray:
     """One tick of control.
 
@@ -34,12 +57,19 @@ def control_step(
         velocity: (D,) bool, True where the DOF is velocity-controlled.
         top_speed: full ranges per second at |output| = 1.
         dt: tick period in seconds.
+        leaky, latching: (D,) bool, True where the DOF is in that mode (None: none is).
+        leak: the leaky DOFs' leak rate (1/s), scalar or (D,).
 
     Returns:
         (D,) new command, finite and clipped to [-1, 1].
     """
     integrated = command + output * (top_speed * dt)
     new = np.where(velocity, integrated, output)
+    if leaky is not None and np.any(leaky):
+        leaked = command + (output * top_speed - leak * command) * dt
+        new = np.where(leaky, leaked, new)
+    if latching is not None and np.any(latching):
+        new = np.where(latching, latching_step(command, output), new)
     # A non-finite value never reaches the hand; safety.py counts the cause.
     return np.clip(np.nan_to_num(new, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
 
@@ -54,6 +84,15 @@ class LiveParams:
         velocity: (D,) bool, True where the DOF is velocity-controlled.
         top_speed: full ranges per second for velocity DOFs at output 1.
         version: an opaque label of where the snapshot came from (a parameter version id).
+        leaky, latching: (D,) bool, True where the DOF is in that mode (None: none).
+        leak: (D,) leak rates of leaky DOFs, 1/s (None: the default).
+        latch: (D,) latching-filter constants C, NaN where off (None: all off).
+        competition: (D,) DOF competition c (None: all 0).
+        lock: (D,) lock positions, NaN where not locked (None: none).
+        link: (D,) index of the DOF whose command each follows, -1 where none (None: none).
+
+    ``staged`` tells whether any output stage or leaky / latching mode is on; without, a
+    tick is exactly ``modify`` then ``control_step`` as before stages existed.
     """
 
     thresholds: np.ndarray
@@ -61,6 +100,13 @@ class LiveParams:
     velocity: np.ndarray
     top_speed: float = DEFAULT_TOP_SPEED
     version: str | int | None = None
+    leaky: np.ndarray | None = None
+    latching: np.ndarray | None = None
+    leak: np.ndarray | None = None
+    latch: np.ndarray | None = None
+    competition: np.ndarray | None = None
+    lock: np.ndarray | None = None
+    link: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         thresholds = np.array(self.thresholds, dtype=np.float64)
@@ -79,10 +125,50 @@ class LiveParams:
         top_speed = float(self.top_speed)
         if not np.isfinite(top_speed) or top_speed <= 0:
             raise ValueError(f"top_speed: expected a positive number, got {self.top_speed}")
-        for name, value in (("thresholds", thresholds), ("gains", gains), ("velocity", velocity)):
+        stages = self._stages(d, velocity)
+        for name, value in (("thresholds", thresholds), ("gains", gains), ("velocity", velocity),
+                            *stages.items()):
             value.flags.writeable = False
             object.__setattr__(self, name, value)
         object.__setattr__(self, "top_speed", top_speed)
+        object.__setattr__(self, "staged", bool(
+            stages["leaky"].any() or stages["latching"].any()
+            or np.isfinite(stages["latch"]).any() or (stages["competition"] > 0).any()
+            or np.isfinite(stages["lock"]).any() or (stages["link"] >= 0).any()))
+
+    def _stages(self, d: int, velocity: np.ndarray) -> dict[str, np.ndarray]:
+        def array(name: str, fill: float, dtype: type = np.float64) -> np.ndarray:
+            value = getattr(self, name)
+            out = np.full(d, fill, dtype=dtype) if value is None else np.array(value, dtype=dtype)
+            if out.shape != (d,):
+                raise ValueError(f"{name}: expected shape ({d},), got {out.shape}")
+            return out
+
+        out = {
+            "leaky": array("leaky", False, bool), "latching": array("latching", False, bool),
+            "leak": array("leak", DEFAULT_LEAK), "latch": array("latch", np.nan),
+            "competition": array("competition", 0.0), "lock": array("lock", np.nan),
+            "link": array("link", -1, np.int64),
+        }
+        if np.any((velocity.astype(int) + out["leaky"] + out["latching"]) > 1):
+            raise ValueError("modes: a DOF has one mode (velocity, leaky or latching)")
+        if not np.all(np.isfinite(out["leak"]) & (out["leak"] >= 0) & (out["leak"] <= LEAK_MAX)):
+            raise ValueError(f"leak: must be in [0, {LEAK_MAX}]")
+        latch = out["latch"][~np.isnan(out["latch"])]
+        if np.any(~np.isfinite(latch) | (latch <= 0) | (latch > LATCH_MAX)):
+            raise ValueError(f"latch: must be NaN (off) or in (0, {LATCH_MAX:g}]")
+        c = out["competition"]
+        if not np.all(np.isfinite(c) & (c >= 0) & (c <= COMPETITION_MAX)):
+            raise ValueError(f"competition: must be in [0, {COMPETITION_MAX}]")
+        lock = out["lock"][~np.isnan(out["lock"])]
+        if np.any(np.abs(lock) > 1):
+            raise ValueError("lock: must be NaN (not locked) or in [-1, 1]")
+        link = out["link"]
+        linked = link >= 0
+        if np.any(link >= d) or np.any(link < -1) or np.any(link[linked] == np.flatnonzero(linked)) \
+                or np.any(link[link[linked]] >= 0):
+            raise ValueError("link: each a DOF index (not itself, not a linked DOF) or -1")
+        return out
 
     @property
     def n_dofs(self) -> int:
@@ -98,29 +184,33 @@ class LiveParams:
         modes: list[str] | tuple[str, ...] | None = None,
         top_speed: float = DEFAULT_TOP_SPEED,
         version: str | int | None = None,
+        stages: dict[str, np.ndarray] | None = None,
     ) -> LiveParams:
         """From the stored form: gains of disabled DOFs are zeroed (their output is 0), and
-        ``modes`` is a ``"position"`` / ``"velocity"`` string per DOF (all position if None)."""
+        ``modes`` is one of :data:`MODES` per DOF (all position if None); ``stages`` the
+        stage arrays (:meth:`ParamSet.stage_arrays`), None: all off."""
         gains = np.asarray(gains, dtype=np.float64)
         d = gains.shape[0] if gains.ndim == 2 else 0
         if enabled is not None:
             gains = effective_gains(gains, np.asarray(enabled, dtype=bool))
         if modes is None:
-            velocity = np.zeros(d, dtype=bool)
-        else:
-            modes = list(modes)
-            bad = [m for m in modes if m not in MODES]
-            if bad:
-                raise ValueError(f"modes: expected {' or '.join(MODES)} per DOF, got {bad}")
-            velocity = np.array([m == VELOCITY for m in modes], dtype=bool)
-        return cls(thresholds, gains, velocity, top_speed=top_speed, version=version)
+            modes = [POSITION] * d
+        modes = list(modes)
+        bad = [m for m in modes if m not in MODES]
+        if bad:
+            raise ValueError(f"modes: expected {', '.join(MODES)} per DOF, got {bad}")
+        velocity = np.array([m == VELOCITY for m in modes], dtype=bool)
+        leaky = np.array([m == LEAKY for m in modes], dtype=bool)
+        latching = np.array([m == LATCHING for m in modes], dtype=bool)
+        return cls(thresholds, gains, velocity, top_speed=top_speed, version=version,
+                   leaky=leaky, latching=latching, **dict(stages or {}))
 
     @classmethod
     def from_params(cls, params: ParamSet, *, top_speed: float = DEFAULT_TOP_SPEED) -> LiveParams:
         """A stored parameter version as the loop's snapshot (labelled with its version)."""
         thresholds, gains, _, modes = params.arrays()
         return cls.build(thresholds, gains, modes=modes, top_speed=top_speed,
-                         version=params.version)
+                         version=params.version, stages=params.stage_arrays())
 
     @classmethod
     def kalman(cls, n_dofs: int, version: str | int | None = "kf") -> LiveParams:

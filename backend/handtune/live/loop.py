@@ -25,10 +25,11 @@ from typing import Protocol
 
 import numpy as np
 
-from ..decoder import Decoder, modify
+from ..decoder import Decoder
 from .clock import Clock, RealClock
-from .control import LiveParams, control_step
+from .control import LiveParams
 from .safety import BAD_FRAMES, FaultCounts, Safety, SafetyConfig, Verdict
+from .stages import OutputStages
 from .tick import Feedback, Sink, Source, Tick, cue_of
 
 log = logging.getLogger(__name__)
@@ -156,6 +157,7 @@ class LiveLoop:
             self.n_channels, self.period, safety, watched=decoder.channels_,
             input_range=None if input_range is None else input_range[decoder.channels_])
         self._stepper = decoder.stepper()
+        self._stages = OutputStages(self.n_dofs)  # modify, stages, control (loop thread only)
         self._state = _State(self.n_dofs)
         self._last: Tick | None = None
         self._stop_requested = False
@@ -383,9 +385,7 @@ class LiveLoop:
             st.soft_start = True
         if verdict is Verdict.OK:
             raw = self._stepper.step(frame)
-            output = modify(raw, params.thresholds, params.gains)
-            wanted = control_step(st.command, output, params.velocity, params.top_speed,
-                                  self.period)
+            output, wanted = self._stages.step(raw, st.command, params, self.period)
         elif verdict is Verdict.SILENT or (verdict in BAD_FRAMES and safety.holds()):
             wanted = st.command  # hold: the hand stays still
         else:  # stalled, or bad frames for longer than the hold

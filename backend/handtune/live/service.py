@@ -19,7 +19,9 @@ from .clock import VirtualClock
 from .control import LiveParams
 from .loop import LiveLoop
 from .safety import SafetyConfig
+from .signal_calls import SignalCalls
 from .sinks import Broadcaster, LslCommandOutlet, ViewerSink
+from .specs import load_decoder, make_source
 from .task import TaskConfig, TaskRun, make_plan
 from .tick import Source
 
@@ -76,7 +78,7 @@ class _Task:
             self.loop.stop()
 
 
-class LiveService:
+class LiveService(SignalCalls):
     """Owns at most one running loop (a new start replaces it) and the tasks.
 
     Args:
@@ -115,6 +117,10 @@ class LiveService:
         """Start live decoding (stopping a running loop first). The source is opened in the
         loop thread's first moments; a source that cannot open fails the start."""
         with self._lock:
+            recording = self.recording_busy()
+            if recording is not None:  # its cue plays on the hand (live/signal_calls.py)
+                raise LiveError(409, f"recording {recording} shows its cue on the hand; let "
+                                     "it finish or cancel it before starting the live loop")
             # The new loop's source opens before the running loop is touched: a start that
             # fails leaves the hand as it was.
             sinks: list[Any] = [self.broadcaster]
@@ -160,6 +166,35 @@ class LiveService:
             return None, None
         info = running.source_info
         return running.decoder_id, info.get("session") if info.get("kind") == "replay" else None
+
+    def start_spec(self, decoder_id: str, decoder_file: str, params: LiveParams,
+                   source: Mapping[str, Any], *, source_info: Mapping[str, Any] | None = None,
+                   lsl_outlet: str | None = None) -> dict[str, Any]:
+        """:meth:`start` from files and a source spec (:mod:`.specs`): what the live process
+        is asked to do."""
+        decoder = load_decoder(decoder_file)
+        try:
+            built = make_source(source, decoder)
+        except (OSError, ValueError) as exc:
+            raise LiveError(422, f"source {source.get('kind')}: {exc}") from None
+        return self.start(decoder_id, decoder, params, built, source_info=source_info,
+                          lsl_outlet=lsl_outlet)
+
+    def start_task_spec(self, decoder_id: str, decoder_file: str, config: TaskConfig,
+                        params: Mapping[str, LiveParams], *, clock: str = "real",
+                        source: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """:meth:`start_task` from files and, for a virtual-clock task, a source spec."""
+        decoder = load_decoder(decoder_file)
+        factory = None if source is None else (lambda: make_source(source, decoder))
+        return self.start_task(decoder_id, decoder, config, params, clock=clock,
+                               source_factory=factory)
+
+    @property
+    def top_speed(self) -> float | None:
+        """The running loop's top speed (its parameters' scale for velocity DOFs), or None
+        when no loop runs."""
+        running = self._running
+        return None if running is None else running.loop.params.top_speed
 
     def stop(self) -> dict[str, Any]:
         """Ramp the hand to rest and stop; cancels a real-time task."""
@@ -364,8 +399,10 @@ class LiveService:
 
     # -- shutdown ---------------------------------------------------------------------------------
     def shutdown(self) -> None:
-        """Stop the loop (hand to rest) and every task; the viewer is its owner's to stop."""
+        """Stop the loop (hand to rest), every task, the signal monitor and the recordings;
+        the viewer is its owner's to stop."""
         with self._lock:
+            self.shutdown_signals()
             self._stop_locked()
             for task in self._tasks.values():
                 task.cancel()

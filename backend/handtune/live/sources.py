@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..session import DOF_NAMES
+from ..session import DOF_NAMES, RATE_HZ
 from .tick import Feedback
 
 log = logging.getLogger(__name__)
@@ -94,7 +94,7 @@ def movement_programme(
     target: float = 0.5,
     hold_s: float = 3.0,
     rest_s: float = 1.5,
-    rate_hz: float = 30.0,
+    rate_hz: float = RATE_HZ,
 ) -> np.ndarray:
     """(T, 6) targets that cycle through ``movements`` (label, (6,) direction), each held at
     ``target`` for ``hold_s`` after ``rest_s`` at rest: what a simulator shows by itself."""
@@ -109,22 +109,33 @@ def movement_programme(
 class SimulatorSource:
     """A simulated participant (:class:`handtune.simulate.Participant`) in closed loop.
 
-    The participant sees the target and the hand ``reaction`` ticks late and pushes toward
-    the target from what the hand shows: with seen target T and seen command c,
+    The participant sees the target and the hand ``reaction`` ticks late and acts on what
+    they see through their visuomotor loop, :class:`handtune.simulate.behaviour.Controller`
+    (docs/simulator.md): a planned movement toward the target scaled by the gain they have
+    learned the hand to have, then an integral-like correction of what the hand still misses
+    (harder while the hand does not move at all), with the drift, motor noise and
+    co-activation of a person holding a position. ``intent`` (clipped to [-1.5, 1.5]) drives
+    the participant's feature stream. Without a director's target, the participant follows
+    its own ``programme``.
+
+    A participant without a behaviour model (no ``online_behaviour``) keeps the plain loop:
+    with seen target T and seen command c,
 
         intent = T + correction * (T - c) + e,    e += integral * dt * (T - c)
 
-    (``e`` is the slow effort adjustment a person makes to hold a position; it restarts when
-    the target moves). ``intent`` (clipped to [-1.5, 1.5]) drives the participant's feature
-    stream. Without a director's target, the participant follows its own ``programme``.
+    (``e`` restarts when the target moves; :meth:`Behaviour.proportional`).
 
     Args:
         participant: the simulated participant.
         dof_names: the decoder's DOFs (targets and commands arrive in this order).
-        seed: noise seed of the feature stream.
+        seed: noise seed of the feature stream (and of the behaviour's noise).
         reaction: ticks of perception delay; default the participant's reaction lag.
-        correction, integral: feedback gains (integral per second).
+        correction, integral: feedback gains (integral per second, both per unit of the gain
+            the participant believes the hand has); default the behaviour's (plain loop: 0.3
+            and 0).
         programme: (T, 6) targets to cycle through when no director sets one; None -> rest.
+        behaviour: a :class:`handtune.simulate.behaviour.Behaviour`; default the
+            participant's ``online_behaviour()``.
     """
 
     kind = "simulator"
@@ -136,33 +147,54 @@ class SimulatorSource:
         *,
         seed: int = 0,
         reaction: int | None = None,
-        correction: float = 0.3,
-        integral: float = 0.0,
+        correction: float | None = None,
+        integral: float | None = None,
         programme: np.ndarray | None = None,
+        behaviour: Any = None,
     ):
+        from ..simulate.behaviour import Behaviour  # the simulator only when one is built
+
         self.participant = participant
         self.dof_names = tuple(dof_names)
         self._index = _dof_index(self.dof_names)
         self.seed = int(seed)
-        self.reaction = int(participant.lag_samples if reaction is None else reaction)
+        self.dt = 1.0 / float(participant.rate_hz)
+        own = getattr(participant, "online_behaviour", None)
+        if behaviour is None:
+            behaviour = own() if own is not None else Behaviour.proportional()
+        changes = {k: float(v) for k, v in (("correction", correction), ("integral", integral))
+                   if v is not None}
+        self.behaviour = behaviour.replace(**changes) if changes else behaviour
+        if reaction is None:
+            reaction_s = self.behaviour.reaction_s
+            reaction = (participant.lag_samples if reaction_s is None
+                        else round(reaction_s * float(participant.rate_hz)))
+        self.reaction = int(reaction)
         if self.reaction < 0:
             raise ValueError(f"reaction: expected >= 0 ticks, got {reaction}")
-        self.correction = float(correction)
-        self.integral = float(integral)
-        self.dt = 1.0 / float(participant.rate_hz)
+        self.correction = float(self.behaviour.correction)
+        self.integral = float(self.behaviour.integral)
         self.programme = None if programme is None else np.asarray(programme, dtype=np.float64)
         self.n_channels = int(participant.n_channels)
+        self.controller: Any = None  # the participant's visuomotor loop, once open
         self._stream: Any = None
 
     def open(self) -> None:
-        self._stream = self.participant.stream(seed=self.seed)
-        d = len(self.dof_names)
-        # Ring of what the participant saw: [target, command] per tick, oldest first.
-        self._seen = collections.deque(
-            [(np.zeros(d), np.zeros(d))] * (self.reaction + 1), maxlen=self.reaction + 1
-        )
-        self._effort = np.zeros(d)
-        self._last_target = np.zeros(d)
+        from ..simulate.behaviour import Controller
+
+        b, d = self.behaviour, len(self.dof_names)
+        if b.wobble == 1.0 and b.involuntary == 1.0:
+            self._stream = self.participant.stream(seed=self.seed)
+        else:
+            self._stream = self.participant.stream(seed=self.seed, wobble=b.wobble,
+                                                   involuntary=b.involuntary)
+        if hasattr(self.participant, "controller"):
+            self.controller = self.participant.controller(
+                d, seed=self.seed, behaviour=b, reaction=self.reaction)
+        else:
+            self.controller = Controller(b, d, self.reaction, self.participant.rate_hz,
+                                         np.random.default_rng(self.seed))
+        self._full = np.zeros(len(DOF_NAMES))
 
     def cue(self, slot: int) -> np.ndarray | None:
         if self.programme is None:
@@ -174,15 +206,8 @@ class SimulatorSource:
             raise SourceError("simulator: read before open")
         d = len(self.dof_names)
         target = np.zeros(d) if feedback.target is None else np.asarray(feedback.target, float)
-        self._seen.append((target, np.asarray(feedback.command, float)))
-        seen_target, seen_command = self._seen[0]
-        if not np.array_equal(seen_target, self._last_target):
-            self._effort = np.zeros(d)
-            self._last_target = seen_target
-        error = seen_target - seen_command
-        self._effort = np.clip(self._effort + self.integral * self.dt * error, -1.0, 1.0)
-        intent = np.clip(seen_target + self.correction * error + self._effort, -1.5, 1.5)
-        full = np.zeros(len(DOF_NAMES))
+        intent = self.controller.step(target, np.asarray(feedback.command, float))
+        full = self._full
         full[self._index] = intent
         return self._stream.step(full)
 

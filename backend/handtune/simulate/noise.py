@@ -30,13 +30,17 @@ class _Noise:
     """Random streams and slow-fluctuation state of one feature generator. One stream per
     source, so drawing n frames at once equals n draws of one frame."""
 
-    def __init__(self, preset: Preset, seed_seq: np.random.SeedSequence):
+    def __init__(self, preset: Preset, seed_seq: np.random.SeedSequence, wobble: float = 1.0,
+                 involuntary: float = 1.0):
         self.muscle, self.emg, self.neural, self.slow = (
             np.random.default_rng(s) for s in seed_seq.spawn(4)
         )
         self.rho = float(np.exp(-1.0 / (preset.rate_hz * preset.slow_tau_s)))
         self.kick = float(np.sqrt(1.0 - self.rho**2))
-        self.sd = np.repeat([preset.wobble_sd, preset.involuntary_sd], _N_DIRECTIONS)
+        # ``wobble`` and ``involuntary`` scale the two slow fluctuations (1: the preset's; a
+        # participant with visual feedback keeps a share of them, see .behaviour).
+        self.sd = np.repeat([preset.wobble_sd * wobble, preset.involuntary_sd * involuntary],
+                            _N_DIRECTIONS)
         self.state = self.slow.standard_normal(2 * _N_DIRECTIONS)  # stationary start
 
     def slow_noise(self, n: int) -> tuple[np.ndarray, np.ndarray]:

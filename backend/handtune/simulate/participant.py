@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..session import DOF_NAMES, Session
+from .behaviour import ONLINE_BEHAVIOURS, Behaviour, Controller
 from .exact import _ACTIVITY_GRID, _INPUT_BITS, _MAX_ACTIVITY, _exponent, _snap, _weight_grid
 from .noise import _N_DIRECTIONS, _N_DOFS, _directions, _Noise, _unit_noise
 from .paradigm import RAMP_S, _movements, _paradigm, _render, cue_trajectory
@@ -257,9 +258,33 @@ class Participant:
             intent = shifted
         return self._features(intent, _seed_seq(self.preset, self.seed, 2, seed))
 
-    def stream(self, *, seed: int = 0, delay: bool = False) -> ParticipantStream:
-        """A causal generator of one feature frame per call, equal to :meth:`features`."""
-        return ParticipantStream(self, seed=seed, delay=delay)
+    def stream(self, *, seed: int = 0, delay: bool = False, wobble: float = 1.0,
+               involuntary: float = 1.0) -> ParticipantStream:
+        """A causal generator of one feature frame per call, equal to :meth:`features` (with
+        ``wobble`` and ``involuntary`` 1: the shares of the preset's slow multiplicative and
+        additive fluctuations that the stream keeps)."""
+        return ParticipantStream(self, seed=seed, delay=delay, wobble=wobble,
+                                 involuntary=involuntary)
+
+    def online_behaviour(self) -> Behaviour:
+        """How this participant behaves in the closed-loop task (:mod:`.behaviour`): the
+        preset's :data:`~.behaviour.ONLINE_BEHAVIOURS` entry (the default for other presets),
+        reacting ``lag_samples`` late."""
+        base = ONLINE_BEHAVIOURS.get(self.preset.name, Behaviour())
+        if base.reaction_s is None:
+            base = base.replace(reaction_s=self.lag_samples / self.rate_hz)
+        return base
+
+    def controller(self, n_dofs: int, *, seed: int = 0, behaviour: Behaviour | None = None,
+                   reaction: int | None = None) -> Controller:
+        """The visuomotor loop of this participant for ``n_dofs`` DOFs (:class:`Controller`),
+        its noise drawn from session ``seed``'s behaviour stream."""
+        b = behaviour if behaviour is not None else self.online_behaviour()
+        if reaction is None:
+            reaction = (self.lag_samples if b.reaction_s is None
+                        else round(b.reaction_s * self.rate_hz))
+        rng = np.random.default_rng(_seed_seq(self.preset, self.seed, 3, seed))
+        return Controller(b, n_dofs, reaction, self.rate_hz, rng)
 
     def _check_intent(self, intent: np.ndarray, ndim: int) -> np.ndarray:
         intent = np.asarray(intent, dtype=np.float64)
@@ -365,11 +390,13 @@ class ParticipantStream:
     """Live features of a participant, one 30 Hz frame per :meth:`step` (smoothing state and
     noise streams kept). Stepping through a trajectory equals :meth:`Participant.features`."""
 
-    def __init__(self, participant: Participant, *, seed: int = 0, delay: bool = False):
+    def __init__(self, participant: Participant, *, seed: int = 0, delay: bool = False,
+                 wobble: float = 1.0, involuntary: float = 1.0):
         self.participant = participant
         self.delay = delay
         p = participant
-        self._noise = _Noise(p.preset, _seed_seq(p.preset, p.seed, 2, seed))
+        self._noise = _Noise(p.preset, _seed_seq(p.preset, p.seed, 2, seed), wobble,
+                             involuntary)
         self._total = np.zeros(p.n_channels)
         self._history = np.zeros((SMOOTH_FRAMES, p.n_channels))
         self._pending = np.zeros((p.lag_samples if delay else 0, _N_DOFS))

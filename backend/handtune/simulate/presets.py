@@ -8,7 +8,7 @@ import zlib
 
 import numpy as np
 
-RATE_HZ = 30.0
+from ..session import RATE_HZ
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +99,8 @@ def _preset(preset: str | Preset) -> Preset:
 
 def _seed_seq(preset: Preset, seed: int, purpose: int, sub: int = 0) -> np.random.SeedSequence:
     """The random stream of participant ``(preset, seed)`` for one ``purpose`` (0 identity,
-    1 behaviour in a session, 2 features, 4 raw signals) and session ``sub``."""
+    1 behaviour in a session, 2 features, 3 behaviour online, 4 raw signals) and session
+    ``sub``."""
     if int(seed) != seed or seed < 0 or int(sub) != sub or sub < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed} / {sub}")
     return np.random.SeedSequence([int(seed), zlib.crc32(preset.name.encode()), purpose, int(sub)])

@@ -2,8 +2,8 @@
 decoder files beside the database (docs/design.md, "Store").
 
 :class:`Store` is the one object callers make; it composes a :class:`Database` and the
-repositories of :mod:`.sessions`, :mod:`.decoders`, :mod:`.parameters`, :mod:`.audit` and
-:mod:`.jobs`.
+repositories of :mod:`.sessions`, :mod:`.decoders`, :mod:`.parameters`, :mod:`.audit`,
+:mod:`.jobs` and :mod:`.users`.
 """
 
 from .audit import SOURCES, AuditLog, verify_chain
@@ -14,8 +14,10 @@ from .jobs import JobRepository
 from .parameters import ParameterRepository
 from .sessions import SessionRepository, session_summary
 from .store import Store
+from .users import ROLES, UserRepository, secret_hash
 
 __all__ = [
+    "ROLES",
     "SOURCES",
     "AuditLog",
     "Busy",
@@ -28,6 +30,8 @@ __all__ = [
     "StaleVersion",
     "Store",
     "StoreError",
+    "UserRepository",
+    "secret_hash",
     "session_summary",
     "verify_chain",
 ]

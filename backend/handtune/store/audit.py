@@ -3,6 +3,12 @@ edited, removed or reordered row shows (docs/design.md, "Store").
 
 Each row carries the hash of the previous one; ``meta.audit_head`` records the last row, so
 a removed tail shows too. Rows outlive the decoders they describe.
+
+Besides parameter leaves (``kind`` ``param``) the chain holds **events** (``kind`` ``event``,
+docs/security.md): sign-in, failed sign-in, sign-out, time-out, token creation and
+revocation, account changes, live start and stop, decoder import. Every row names the
+signed-in account in ``user`` (None only where no account acted: a failed sign-in, the CLI);
+``note`` is what a client said about itself (``X-Handtune-Actor``), never the user.
 """
 
 from __future__ import annotations
@@ -15,20 +21,36 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from .db import Database, dumps, normalise_time
+from .seals import Seals
 
 GENESIS = "0" * 64
 # The fields a row's hash covers, in this order; ``prev_hash`` and ``hash`` are not part of it.
 HASHED_FIELDS = (
     "id", "time", "actor", "source", "decoder", "version", "path", "old", "new", "reason",
 )
-SOURCES = ("page", "api", "optimiser")
+# Fields a row's hash covers after those when any of them is set (every row written since
+# accounts exist): old rows, which lack them, hash exactly as before.
+EXTENDED_FIELDS = ("user", "note", "kind")
+SOURCES = ("page", "api", "optimiser", "cli", "system")
+KINDS = ("param", "event")
 
 
 def row_hash(prev_hash: str, row: Mapping[str, Any]) -> str:
     """sha256 (hex) over the previous hash and the row's canonical JSON."""
     fields = [row[name] for name in HASHED_FIELDS]
+    extended = [_field(row, name) for name in EXTENDED_FIELDS]
+    if extended[0] is not None or extended[1] is not None or extended[2] not in (None, "param"):
+        fields += extended
     text = json.dumps([prev_hash, fields], sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _field(row: Mapping[str, Any], name: str) -> Any:
+    """``row[name]``, None when the row (a dict or an ``sqlite3.Row``) lacks it."""
+    try:
+        return row[name]
+    except (KeyError, IndexError):
+        return None
 
 
 def verify_chain(rows: Iterable[Mapping[str, Any]]) -> tuple[bool, int, int | None]:
@@ -49,16 +71,22 @@ def verify_chain(rows: Iterable[Mapping[str, Any]]) -> tuple[bool, int, int | No
 
 
 class AuditLog:
-    """The ``audit`` table and its recorded head."""
+    """The ``audit`` table and its recorded head, with the keyed :class:`~.seals.Seals` that
+    cover its rows, the parameter versions and the decoders (``seals``; made with the default
+    key file, ``<data dir>/audit.key`` or ``$HANDTUNE_AUDIT_KEY_FILE``, unless given)."""
 
-    def __init__(self, db: Database):
+    def __init__(self, db: Database, seals: Seals | None = None):
         self.db = db
+        self.seals = seals if seals is not None else Seals(db)
 
     def append(
         self, c: sqlite3.Connection, now: str, actor: str, source: str, decoder: str,
-        version: int, changes: list[tuple[str, Any, Any]], reason: str | None,
+        version: int | None, changes: list[tuple[str, Any, Any]], reason: str | None, *,
+        user: str | None = None, note: str | None = None, kind: str = "param",
     ) -> None:
         """Chain one row per ``(path, old, new)`` change, in the caller's transaction ``c``."""
+        if kind not in KINDS:
+            raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
         last = c.execute("SELECT id, hash FROM audit ORDER BY id DESC LIMIT 1").fetchone()
         ident, prev = (last["id"], last["hash"]) if last else (0, GENESIS)
         for path, old, new in changes:
@@ -66,27 +94,40 @@ class AuditLog:
             row = {
                 "id": ident, "time": now, "actor": actor, "source": source, "decoder": decoder,
                 "version": version, "path": path, "old": dumps(old), "new": dumps(new),
-                "reason": reason,
+                "reason": reason, "user": user, "note": note, "kind": kind,
             }
             digest = row_hash(prev, row)
             c.execute(
-                "INSERT INTO audit (id, time, actor, source, decoder, version, path, old, new, "
-                "reason, prev_hash, hash) VALUES (:id, :time, :actor, :source, :decoder, "
-                ":version, :path, :old, :new, :reason, :prev_hash, :hash)",
+                'INSERT INTO audit (id, time, actor, source, decoder, version, path, old, new, '
+                'reason, "user", note, kind, prev_hash, hash) VALUES (:id, :time, :actor, '
+                ':source, :decoder, :version, :path, :old, :new, :reason, :user, :note, :kind, '
+                ':prev_hash, :hash)',
                 {**row, "prev_hash": prev, "hash": digest},
             )
+            self.seals.audit_row(c, {**row, "prev_hash": prev, "hash": digest})
             prev = digest
         c.execute(
             "INSERT OR REPLACE INTO meta (key, value) VALUES ('audit_head', ?)",
             (dumps({"id": ident, "hash": prev}),),
         )
 
+    def event(
+        self, c: sqlite3.Connection, now: str, path: str, *, actor: str, user: str | None,
+        source: str, reason: str | None = None, new: Any = None, old: Any = None,
+        decoder: str = "", version: int | None = None, note: str | None = None,
+    ) -> None:
+        """Chain one event row (``kind`` ``event``, e.g. ``auth.login``) in the caller's
+        transaction ``c``; ``decoder`` is ``""`` for events about no decoder."""
+        self.append(c, now, actor, source, decoder, version, [(path, old, new)], reason,
+                    user=user, note=note, kind="event")
+
     def changes_by_version(
         self, c: sqlite3.Connection, decoder: str
     ) -> dict[int, list[dict[str, Any]]]:
         """``{version: [{"path", "old", "new"}, ...]}`` of one decoder, read through ``c``."""
         rows = c.execute(
-            "SELECT version, path, old, new FROM audit WHERE decoder = ? ORDER BY id", (decoder,)
+            "SELECT version, path, old, new FROM audit WHERE decoder = ? AND kind = 'param' "
+            "ORDER BY id", (decoder,)
         ).fetchall()
         changes: dict[int, list[dict[str, Any]]] = collections.defaultdict(list)
         for a in rows:
@@ -96,13 +137,21 @@ class AuditLog:
         return changes
 
     def rows(
-        self, decoder: str | None = None, since: str | None = None, limit: int | None = None
+        self, decoder: str | None = None, since: str | None = None, limit: int | None = None,
+        kind: str | None = None, user: str | None = None,
     ) -> list[dict[str, Any]]:
-        """Audit rows in order; ``since`` is an ISO time (rows at or after it)."""
+        """Audit rows in order; ``since`` is an ISO time (rows at or after it); ``kind``
+        ``param`` or ``event``; ``user`` an account."""
         query, args = "SELECT * FROM audit WHERE 1 = 1", []
         if decoder is not None:
             query += " AND decoder = ?"
             args.append(decoder)
+        if kind is not None:
+            query += " AND kind = ?"
+            args.append(kind)
+        if user is not None:
+            query += ' AND "user" = ?'
+            args.append(user)
         if since is not None:
             query += " AND time >= ?"
             args.append(normalise_time(since))
@@ -117,8 +166,21 @@ class AuditLog:
         ]
 
     def verify(self) -> dict[str, Any]:
-        """Check the whole chain and that its last row is the recorded head (so a removed
-        tail shows too): ``{"ok", "rows", "first_bad"}``."""
+        """Check everything the trail vouches for (:meth:`~.seals.Seals.check`: the keyed
+        seals, every audit row, parameter version and decoder against its seal, the SHA-256
+        chain and that its last row is the recorded head): ``{"ok", "rows", "first_bad"}``,
+        ``ok`` false while any problem is unacknowledged, ``rows`` the audit rows the SHA-256
+        chain verified (up to the first bad one), ``first_bad`` the first bad audit row."""
+        state = self.seals.verify()
+        return {"ok": state["ok"], "rows": state["sha256"]["rows"],
+                "first_bad": state["first_bad"]}
+
+    def check(self) -> dict[str, Any]:
+        """The full report of :meth:`~.seals.Seals.check` (kept as ``seals.state``)."""
+        return self.seals.verify()
+
+    def verify_sha256(self) -> dict[str, Any]:
+        """The SHA-256 chain alone (the check before keyed seals existed)."""
         with self.db.read() as c:
             rows = c.execute("SELECT * FROM audit ORDER BY id").fetchall()
             head = c.execute("SELECT value FROM meta WHERE key = 'audit_head'").fetchone()

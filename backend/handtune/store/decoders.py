@@ -44,6 +44,7 @@ class DecoderRepository:
         self, decoder: Decoder | None, info: Mapping[str, Any], *, session_id: str | None,
         params: ParamSet | None = None, actor: str = "system", source: str = "api",
         job_id: str | None = None, document: str | None = None,
+        reason: str = "trained defaults", event: Mapping[str, Any] | None = None,
     ) -> dict[str, Any]:
         """Store a fitted decoder: its file (temp + rename), then in one transaction its row,
         parameter version 1 (``params`` or the training defaults) and, when ``job_id`` is
@@ -51,6 +52,9 @@ class DecoderRepository:
 
         ``decoder`` may be None when ``document`` (its JSON) and ``params`` are given: a job
         worker made both, and rebuilding the filter here would only cost the server time.
+        ``reason`` is version 1's; ``event`` (keyword arguments of
+        :meth:`~.audit.AuditLog.event`, e.g. an import's) is chained in the same transaction
+        with this decoder's id and version 1.
         """
         ident = new_id("dec")
         name = f"{ident}.json"
@@ -75,9 +79,10 @@ class DecoderRepository:
                     "VALUES (?, ?, ?, ?, ?)",
                     (ident, session_id, now, name, dumps(dict(info))),
                 )
-                self.parameters.insert_version(
-                    c, ident, first, now, actor, source, "trained defaults"
-                )
+                self.parameters.audit.seals.decoder(c, ident, text.encode())
+                self.parameters.insert_version(c, ident, first, now, actor, source, reason)
+                if event is not None:
+                    self.parameters.audit.event(c, now, decoder=ident, version=1, **event)
                 if job_id is not None:
                     self.jobs.finish_in(c, job_id, {"decoder": ident})
         except BaseException:
@@ -132,6 +137,7 @@ class DecoderRepository:
                 raise NotFound("decoder", ident)
             self.jobs.refuse_if_busy(c, "decoder", ident, [ident])
             c.execute("DELETE FROM decoders WHERE id = ?", (ident,))
+            self.parameters.audit.seals.deleted(c, [ident])
         self.remove_files([(ident, row["file"])])
 
     def count(self) -> int:

@@ -13,6 +13,7 @@ import sqlite3
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from ..errors import Refused
 from .db import Database, dumps, new_id, utc_now
 from .errors import Busy, NotFound
 
@@ -26,6 +27,9 @@ class JobRepository:
     def __init__(self, db: Database, owner: str):
         self.db = db
         self.owner = owner
+        # At most this many of this store's jobs queued or running at once (the server's
+        # settings.max_queued_jobs); one more is refused with 429. None: no cap.
+        self.max_unfinished: int | None = None
         # Other users of stored sessions and decoders (the live loop): each is called with the
         # ids a delete would remove and returns why one of them cannot go, or None.
         self.busy_checks: list[Callable[[Sequence[str]], str | None]] = []
@@ -35,6 +39,13 @@ class JobRepository:
     ) -> dict[str, Any]:
         ident, now = new_id("job"), utc_now()
         with self.db.write() as c:
+            if self.max_unfinished is not None:
+                n = c.execute(f"SELECT COUNT(*) FROM jobs WHERE owner = ? AND {_UNFINISHED}",
+                              (self.owner,)).fetchone()[0]
+                if n >= self.max_unfinished:
+                    raise Refused(429, f"jobs: {n} jobs are queued or running, the most this "
+                                       "server takes (settings.max_queued_jobs); try again "
+                                       "when one has finished")
             c.execute(
                 "INSERT INTO jobs (id, kind, state, subject, request, owner, created, updated) "
                 "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?)",

@@ -69,20 +69,25 @@ class ParameterRepository:
     def update(
         self, decoder_id: str, change: Callable[[ParamSet], ParamSet], *,
         expected_version: int | None = None, actor: str, source: str, reason: str | None = None,
+        user: str | None = None, note: str | None = None,
     ) -> tuple[ParamSet, list[tuple[str, Any, Any]]]:
         """Read-modify-write of the current parameters in one immediate transaction.
 
         ``change(current)`` returns the new set (its version is ignored). When nothing differs,
-        no version and no audit row are written. Every changed leaf gets an audit row.
+        no version and no audit row are written. Every changed leaf gets an audit row naming
+        the signed-in account ``user`` and the client's ``note`` (docs/security.md).
 
         Returns:
             (the resulting current set, the list of (path, old, new) changes).
 
         Raises:
-            NotFound, StaleVersion (``expected_version`` given and not current), ParamsError.
+            NotFound, StaleVersion (``expected_version`` given and not current), ParamsError,
+            Refused (423) while the audit trail failed verification and no admin has
+            acknowledged it (docs/design.md, "Audit trail").
         """
         if source not in SOURCES:
             raise ValueError(f"source: expected one of {SOURCES}, got {source!r}")
+        self.audit.seals.guard()  # 423 while the audit trail has unacknowledged problems
         with self.db.write() as c:
             current = self.read(c, decoder_id, None)
             if expected_version is not None and expected_version != current.version:
@@ -96,7 +101,8 @@ class ParameterRepository:
             new = ParamSet(current.version + 1, proposed.dofs)
             now = utc_now()
             self.insert_version(c, decoder_id, new, now, actor, source, reason)
-            self.audit.append(c, now, actor, source, decoder_id, new.version, changes, reason)
+            self.audit.append(c, now, actor, source, decoder_id, new.version, changes, reason,
+                              user=user, note=note)
         self._current[decoder_id] = new
         for listener in list(self.listeners):
             try:
@@ -116,6 +122,7 @@ class ParameterRepository:
             (decoder_id, params.version, now, actor, source, reason,
              dumps([d.to_dict() for d in params.dofs])),
         )
+        self.audit.seals.version(c, decoder_id, params.version)  # the whole document, keyed
 
     def history(self, decoder_id: str) -> list[dict[str, Any]]:
         """Every parameter version, oldest first, with who made it and what changed."""

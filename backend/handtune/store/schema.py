@@ -66,4 +66,44 @@ CREATE TRIGGER IF NOT EXISTS audit_append_only_update BEFORE UPDATE ON audit
 BEGIN SELECT RAISE(ABORT, 'audit is append-only'); END;
 CREATE TRIGGER IF NOT EXISTS audit_append_only_delete BEFORE DELETE ON audit
 BEGIN SELECT RAISE(ABORT, 'audit is append-only'); END;
+-- Accounts (docs/security.md): who may sign in, with which role; API tokens and browser
+-- sessions are kept as sha256 hashes only (the token or cookie itself is never stored).
+CREATE TABLE IF NOT EXISTS users (
+    username  TEXT PRIMARY KEY,
+    role      TEXT NOT NULL CHECK (role IN ('admin', 'clinician', 'viewer')),
+    password  TEXT,                     -- Argon2id PHC string; NULL: no password set yet
+    disabled  INTEGER NOT NULL DEFAULT 0,
+    created   TEXT NOT NULL,
+    updated   TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS api_tokens (
+    id        TEXT PRIMARY KEY,
+    username  TEXT NOT NULL REFERENCES users(username),
+    name      TEXT NOT NULL,
+    hash      TEXT NOT NULL UNIQUE,     -- sha256 (hex) of the token
+    created   TEXT NOT NULL,
+    last_used TEXT,
+    revoked   TEXT
+);
+CREATE INDEX IF NOT EXISTS api_tokens_user ON api_tokens(username);
+CREATE TABLE IF NOT EXISTS auth_sessions (
+    id         TEXT PRIMARY KEY,
+    hash       TEXT NOT NULL UNIQUE,    -- sha256 (hex) of the session cookie
+    username   TEXT NOT NULL REFERENCES users(username),
+    token_id   TEXT,                    -- the API token a ?token= sign-in used
+    address    TEXT,
+    created    TEXT NOT NULL,
+    last_seen  TEXT NOT NULL,
+    ended      TEXT,
+    end_reason TEXT
+);
 """
+
+# Columns added after version 1 shipped: (table, column, declaration). A store opened by this
+# handtune gains the missing ones (``ALTER TABLE ... ADD COLUMN``; old rows keep NULL or the
+# default, and the audit hash of an old row is computed exactly as before).
+ADDED_COLUMNS = (
+    ("audit", "user", "TEXT"),                          # the signed-in account
+    ("audit", "note", "TEXT"),                          # X-Handtune-Actor, a client's note
+    ("audit", "kind", "TEXT NOT NULL DEFAULT 'param'"),  # 'param' (a leaf) or 'event'
+)

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..session import Session, load_session
 from .arrays import is_stored, map_member
+from .audit import AuditLog
 from .db import Database, dumps, new_id, utc_now
 from .decoders import DecoderRepository
 from .errors import NotFound
@@ -51,11 +52,13 @@ class SessionRepository:
     kept whole."""
 
     def __init__(
-        self, db: Database, decoders: DecoderRepository, jobs: JobRepository, *, cache: int = 2
+        self, db: Database, decoders: DecoderRepository, jobs: JobRepository, *, cache: int = 2,
+        audit: AuditLog | None = None,
     ):
         self.db = db
         self.decoders = decoders
         self.jobs = jobs
+        self.audit = audit
         self._cache_size = cache
         self._lock = threading.Lock()
         self._loaded: collections.OrderedDict[str, Session] = collections.OrderedDict()
@@ -155,11 +158,46 @@ class SessionRepository:
             decoders = self.decoders.of_session(c, ident)
             self.jobs.refuse_if_busy(c, "session", ident, [ident, *(d for d, _ in decoders)])
             c.execute("DELETE FROM sessions WHERE id = ?", (ident,))  # cascades to decoders
+            self.decoders.parameters.audit.seals.deleted(c, [d for d, _ in decoders])
         (self.db.session_dir / row["file"]).unlink(missing_ok=True)
+        # a recorded session's raw signals (handtune.live.record_bridge.raw_path)
+        (self.db.data_dir / "raw_files" / f"{ident}.npz").unlink(missing_ok=True)
         self.decoders.remove_files(decoders)
         with self._lock:
             self._loaded.pop(ident, None)
         return [d for d, _ in decoders]
+
+    def update(self, ident: str, changes: Mapping[str, str | None], *,
+               by: Mapping[str, Any], reason: str | None = None) -> dict[str, Any]:
+        """Set a session's ``participant`` and / or ``notes`` (:data:`EDITABLE`; None or ""
+        clears) in one transaction with one audit event per changed field
+        (``session.<id>.participant``, ``session.<id>.notes``; ``by``: the keyword arguments
+        naming who, e.g. ``{"actor", "user", "source", "note"}``). Returns the row."""
+        unknown = set(changes) - set(EDITABLE)
+        if unknown:
+            raise ValueError(f"session: only {EDITABLE} can change, not {sorted(unknown)}")
+        with self.db.write() as c:
+            row = c.execute("SELECT * FROM sessions WHERE id = ?", (ident,)).fetchone()
+            if row is None:
+                raise NotFound("session", ident)
+            info = json.loads(row["info"])
+            changed = []
+            for key, value in changes.items():
+                value = value.strip() if isinstance(value, str) else value
+                value = value or None
+                if info.get(key) != value:
+                    changed.append((key, info.get(key), value))
+                    info[key] = value
+            if changed:
+                c.execute("UPDATE sessions SET participant = ?, info = ? WHERE id = ?",
+                          (info.get("participant"), dumps(info), ident))
+                if self.audit is not None:
+                    now = utc_now()
+                    for key, old, new in changed:
+                        self.audit.event(c, now, f"session.{ident}.{key}", old=old, new=new,
+                                         reason=reason or f"edit the session's {key}",
+                                         **_who(by))
+        return self.get(ident)
 
     def count(self) -> int:
         with self.db.read() as c:
@@ -173,4 +211,13 @@ class SessionRepository:
 
 def _session_row(row: sqlite3.Row) -> dict[str, Any]:
     info = json.loads(row["info"])
-    return {"id": row["id"], "created": row["created"], **info}
+    return {"id": row["id"], "created": row["created"], "notes": None, **info}
+
+
+EDITABLE = ("participant", "notes")
+
+
+def _who(by: Mapping[str, Any]) -> dict[str, Any]:
+    """The audit event's who-fields from ``by`` (actor required; user, source, note)."""
+    return {"actor": str(by.get("actor") or "system"), "user": by.get("user"),
+            "source": str(by.get("source") or "api"), "note": by.get("note")}

@@ -1,11 +1,13 @@
 """The store: one :class:`~.db.Database` (the data directory and its SQLite connection) shared
-by five repositories (docs/design.md, "Store").
+by six repositories (docs/design.md, "Store").
 
 - ``sessions`` (:class:`SessionRepository`): session files and their summaries;
 - ``decoders`` (:class:`DecoderRepository`): fitted decoder files and their rows;
 - ``parameters`` (:class:`ParameterRepository`): parameter versions and change listeners;
 - ``audit_log`` (:class:`AuditLog`): the hash-chained log of parameter changes;
-- ``jobs`` (:class:`JobRepository`): background jobs and their results.
+- ``jobs`` (:class:`JobRepository`): background jobs and their results;
+- ``users`` (:class:`UserRepository`): accounts, API tokens, browser sessions
+  (docs/security.md).
 
 An operation that spans repositories is one transaction: the repository that owns it opens
 it and passes its connection to the others' ``c``-taking methods (adding a decoder inserts
@@ -15,15 +17,19 @@ jobs, then deletes it and its decoders).
 
 from __future__ import annotations
 
+import logging
 import os
-import secrets
 
 from .audit import AuditLog
 from .db import Database
 from .decoders import DecoderRepository
 from .jobs import JobRepository
 from .parameters import ParameterRepository
+from .seals import Seals
 from .sessions import SessionRepository
+from .users import UserRepository
+
+log = logging.getLogger(__name__)
 
 
 class Store:
@@ -37,16 +43,22 @@ class Store:
     own bound methods under the names callers have always used.
     """
 
-    def __init__(self, data_dir: str | os.PathLike[str], *, session_cache: int = 2):
+    def __init__(self, data_dir: str | os.PathLike[str], *, session_cache: int = 2,
+                 audit_key_file: str | os.PathLike[str] | None = None):
         self.db = db = Database(data_dir)
         self.data_dir, self.tmp_dir = db.data_dir, db.tmp_dir
         self.session_dir, self.decoder_dir = db.session_dir, db.decoder_dir
-        self.owner = f"{os.getpid()}:{secrets.token_hex(4)}"
-        self.audit_log = AuditLog(db)
+        self.owner = f"{os.getpid()}:{db.instance}"
+        # Keyed seals over the audit trail; the key file lives outside the database
+        # (docs/design.md, "Audit trail").
+        self.seals = Seals(db, audit_key_file)
+        self.audit_log = AuditLog(db, self.seals)
         self.jobs = JobRepository(db, self.owner)
         self.parameters = ParameterRepository(db, self.audit_log)
         self.decoders = DecoderRepository(db, self.parameters, self.jobs)
-        self.sessions = SessionRepository(db, self.decoders, self.jobs, cache=session_cache)
+        self.sessions = SessionRepository(db, self.decoders, self.jobs, cache=session_cache,
+                                          audit=self.audit_log)
+        self.users = UserRepository(db, self.audit_log)
 
         # Called as listener(decoder_id, params) after every committed parameter change.
         self.param_listeners = self.parameters.listeners
@@ -60,6 +72,7 @@ class Store:
         self.load_session = self.sessions.load
         self.session_arrays = self.sessions.arrays
         self.delete_session = self.sessions.delete
+        self.update_session = self.sessions.update
 
         self.add_decoder = self.decoders.add
         self.list_decoders = self.decoders.all
@@ -82,10 +95,25 @@ class Store:
         self.get_job = self.jobs.get
         self.list_jobs = self.jobs.all
 
+        self.audit_status = self.seals.check  # the full report (GET /api/audit/status)
+        self.acknowledge_audit = self.seals.acknowledge
+        self.audit_head = self.seals.head
+
         self.interrupted = self.jobs.fail_interrupted()
         db.sweep_orphans(
             {self.session_dir: self.sessions.files(), self.decoder_dir: self.decoders.files()}
         )
+        # Verified at every start: a broken trail is logged and locks parameter changes.
+        state = self.seals.verify()
+        if state["ok"]:
+            log.info("audit trail verified: %d seals, %d audit rows, %d parameter versions, "
+                     "%d decoders (%d problem(s) acknowledged)", state["seals"],
+                     state["audit_rows"], state["versions"], state["decoders"],
+                     state["acknowledged"])
+        else:
+            log.error("audit trail FAILED verification, parameter changes are locked until an "
+                      "admin acknowledges (POST /api/audit/acknowledge): %s",
+                      "; ".join(p["what"] for p in state["problems"][:10]))
 
     def counts(self) -> dict[str, int]:
         """Numbers of sessions, decoders and unfinished jobs."""

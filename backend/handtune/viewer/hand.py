@@ -8,13 +8,13 @@ update only sets joint frames' ``wxyz``, and only for the joints that moved.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import viser
 
 from handtune.viewer.pose import JOINT_NAMES, dof_list, forward_kinematics, joint_rotations
+from handtune.viewer.private import orientation_sender
 from handtune.viewer.skeleton import NODES, SHAPES, Shape, node_paths
 
 SKIN = (226, 186, 156)
@@ -27,32 +27,6 @@ _RTOL, _ATOL = 1e-5, 1e-8
 
 Wxyz = tuple[float, float, float, float]
 Pending = tuple[list[float], list[tuple[int, Wxyz]]]
-
-
-def _orientation_sender(frame: viser.FrameHandle) -> Callable[[Wxyz], None]:
-    """A function that sets ``frame``'s orientation and queues it for clients.
-
-    On viser 1.1.1 (the pinned version) it does what the public ``frame.wxyz = q`` setter
-    does minus its np.allclose() check, which HandView has already made for all joints at
-    once: that check is ~60 % of the setter's cost, and the setter runs up to 36 times per
-    30 Hz tick. Any other viser version gets the public setter.
-    """
-    try:
-        from viser._messages import SetOrientationMessage
-
-        impl = frame._impl
-        name, current, queue = impl.name, impl.wxyz, impl.api._queue_scene_message
-        usable = viser.__version__ == "1.1.1" and current.shape == (4,)
-    except (ImportError, AttributeError):
-        usable = False
-    if not usable:
-        return lambda wxyz: setattr(frame, "wxyz", wxyz)
-
-    def send(wxyz: Wxyz) -> None:
-        current[:] = wxyz  # the handle's state, as the public setter keeps it
-        queue(SetOrientationMessage(name, wxyz))
-
-    return send
 
 
 class HandView:
@@ -95,7 +69,7 @@ class HandView:
         for shape in SHAPES:
             _add_shape(scene, f"{self._paths[shape.node]}/{shape.name}", shape, color,
                        opacity=opacity if translucent else None, shadows=not translucent)
-        self._send = [_orientation_sender(frames[joint]) for joint in JOINT_NAMES]
+        self._send = [orientation_sender(frames[joint]) for joint in JOINT_NAMES]
         self._sent: list[Wxyz] = [tuple(rest[joint][0].tolist()) for joint in JOINT_NAMES]
         self._values = dof_list(())  # the DOF values last applied: rest
         self._visible = True

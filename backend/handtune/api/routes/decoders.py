@@ -24,8 +24,14 @@ IMPORT_MAX_BYTES = 64 * 1024**2  # a 720-channel decoder with every channel kept
 def train_decoder(session_id: str, body: TrainRequest, store: StoreDep, jobs: JobsDep,
                   actor: ActorDep) -> JSONResponse:
     """Train a decoder on the session (a job). The split is the seeded per-movement half
-    split; the job's result is ``{"decoder": "<id>"}``."""
+    split; the job's result is ``{"decoder": "<id>"}``. Feature columns the session's
+    ``meta["excluded_channels"]`` switched off are never selected. Recalibration:
+    ``parameters_from`` names a decoder whose current thresholds, gains, modes and stages
+    become the new decoder's version 1 (DOF by DOF; the others get the defaults)."""
     path = str(store.session_path(session_id))
+    parameters = None
+    if body.parameters_from is not None:
+        parameters = [d.to_dict() for d in store.params(body.parameters_from).dofs]
     job = store.create_job("train", session_id, body.model_dump())
 
     def on_done(value: dict[str, Any]) -> None:
@@ -33,7 +39,7 @@ def train_decoder(session_id: str, body: TrainRequest, store: StoreDep, jobs: Jo
                                source=actor.source, job_id=job["id"])
 
     jobs.submit(job["id"], work.train, path, body.channels, body.seed, body.protocol,
-                on_done=on_done)
+                parameters, body.parameters_from, on_done=on_done)
     return JSONResponse(job, status_code=202)
 
 
@@ -88,9 +94,14 @@ def _parse_json(body: bytes) -> Any:
              openapi_extra={"requestBody": {"required": True, "content": {
                  "application/json": {"schema": {"type": "object", "description": (
                      "a decoder document from GET /api/decoders/{id}/export")}}}}})
-async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> dict:
+async def import_decoder(
+    request: Request, store: StoreDep, actor: ActorDep,
+    reason: Annotated[str | None, Query(max_length=500, description=(
+        "why, for the audit log (its parameters may drive the hand)"))] = None,
+) -> dict:
     """Store a portable decoder JSON (validated; 422 names what is wrong). It is linked to
-    its session when that session is in this store and fits."""
+    its session when that session is in this store and fits. Its parameters become version
+    1 with ``reason``; the import is an audit event (``decoder.import``)."""
     import anyio
 
     declared = ascii_int(request.headers.get("content-length", ""))
@@ -107,6 +118,7 @@ async def import_decoder(request: Request, store: StoreDep, actor: ActorDep) -> 
         chunks.append(chunk)
     def add() -> dict:  # parse, validate, link and store: all off the event loop
         return services.import_decoder(store, _parse_json(b"".join(chunks)), actor=actor.name,
-                                       source=actor.source)
+                                       source=actor.source, user=actor.user, note=actor.note,
+                                       reason=reason)
 
     return await anyio.to_thread.run_sync(add)

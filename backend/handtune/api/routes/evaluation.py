@@ -42,6 +42,8 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
     otherwise apply it with ``POST .../params/apply {"job": id}``."""
     info, session_path, decoder_path = _inputs(store, decoder_id)
     protocol = body.protocol or info.get("protocol") or "paper"
+    if body.stages and body.mode != "per_dof":
+        raise ApiError(422, "stages: output stages are tuned per DOF; use mode per_dof")
     current = store.params(decoder_id)
     thresholds, gains, _, _ = current.arrays()
     request = {**body.model_dump(), "protocol": protocol}
@@ -49,19 +51,22 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
     seed = info.get("seed") or 0
 
     def on_done(value: dict[str, Any]) -> None:
-        proposed = with_arrays(store.params(decoder_id), value["thresholds"], value["gains"])
+        proposed = with_arrays(store.params(decoder_id), value["thresholds"], value["gains"],
+                               value.get("stages"))
         value["dofs"] = [d.to_dict() for d in proposed.dofs]
         value["applied_version"] = None
         if body.apply:
             value["applied_version"] = services.apply_parameters(
                 store, decoder_id, value["thresholds"], value["gains"], actor=actor.name,
                 reason=body.reason or f"apply optimize job {job['id']} ({body.mode}, {protocol})",
+                user=actor.user, note=actor.note, stages=value.get("stages"),
             ).version
         store.finish_job(job["id"], value)
 
     jobs.submit(job["id"], work.optimize, session_path, decoder_path, body.mode, protocol,
                 int(seed), body.intended_weight, body.unintended_weight, thresholds.tolist(),
-                gains.tolist(), on_done=on_done)
+                gains.tolist(), body.objective, list(body.stages), body.max_intended_increase,
+                current.tuned_stages(), on_done=on_done)
     return JSONResponse(job, status_code=202)
 
 
@@ -75,7 +80,7 @@ def frontier(decoder_id: str, body: FrontierRequest, store: StoreDep,
     _, session_path, decoder_path = _inputs(store, decoder_id)
     job = store.create_job("frontier", decoder_id, body.model_dump())
     jobs.submit(job["id"], work.frontier, session_path, decoder_path, list(body.weights),
-                body.unintended_weight)
+                body.unintended_weight, body.objective, list(body.stages))
     return JSONResponse(job, status_code=202)
 
 
@@ -108,15 +113,17 @@ def _cache(request: Request) -> _Cache:
 
 
 def _evaluation_inputs(store: Store, decoder_id: str, params: str
-                       ) -> tuple[str, str, np.ndarray, np.ndarray, int | None]:
-    """The files and the parameters to score (store reads and a decoder load: in a thread,
-    not on the event loop)."""
+                       ) -> tuple[str, str, np.ndarray, np.ndarray, int | None, dict | None]:
+    """The files, the parameters to score and their output stages (store reads and a
+    decoder load: in a thread, not on the event loop)."""
     _, session_path, decoder_path = _inputs(store, decoder_id)
     version = None
+    stages = None
     if params == "current":
         current = store.params(decoder_id)
         thresholds, gains, _, _ = current.arrays()
         version = current.version
+        stages = current.tuned_stages()
     elif params == "default":
         thresholds, gains = default_parameters(store.decoder_model(decoder_id).cued_)
     else:
@@ -126,7 +133,8 @@ def _evaluation_inputs(store: Store, decoder_id: str, params: str
                                 f"POST /api/decoders/{decoder_id}/optimize first")
         thresholds = np.asarray(done[0]["result"]["thresholds"], dtype=float)
         gains = np.asarray(done[0]["result"]["gains"], dtype=float)
-    return session_path, decoder_path, thresholds, gains, version
+        stages = done[0]["result"].get("stages")
+    return session_path, decoder_path, thresholds, gains, version, stages
 
 
 @router.get("/api/decoders/{decoder_id}/evaluation")
@@ -138,19 +146,30 @@ async def evaluation(
     params: Annotated[Literal["current", "default", "optimal"], Query(
         description="which parameters to score as 'current'")] = "current",
     max_points: Annotated[int, Query(ge=10, le=20000)] = 1000,
+    objective: Annotated[Literal["pooled", "per-dof"] | None, Query(
+        description="report each filter's objective of this kind")] = None,
+    max_intended_increase: Annotated[float | None, Query(
+        ge=0.0, le=10.0, allow_inf_nan=False,
+        description="report whether the chosen parameters' intended RMSE is within "
+                    "(1 + X) x the KF's on these trials")] = None,
 ) -> JSONResponse:
     """KF, MKF and the chosen parameters' metrics on the decoder's test trials, with
-    downsampled output-vs-cue traces per DOF (``handtune.evaluate.evaluate_decoder``).
-    ``optimal`` is the latest finished optimisation job's result (409 when there is none)."""
-    session_path, decoder_path, thresholds, gains, version = await anyio.to_thread.run_sync(
-        _evaluation_inputs, store, decoder_id, params)
-    key = (decoder_id, thresholds.tobytes(), gains.tobytes(), max_points)
+    downsampled output-vs-cue traces per DOF (``handtune.evaluate.evaluate_decoder``), the
+    chosen parameters with their output stages. ``optimal`` is the latest finished
+    optimisation job's result (409 when there is none). With ``objective``, ``"objective"``
+    has each filter's objective value; with ``max_intended_increase``, ``"constraint"`` says
+    whether the chosen parameters meet it on these trials."""
+    (session_path, decoder_path, thresholds, gains, version,
+     stages) = await anyio.to_thread.run_sync(_evaluation_inputs, store, decoder_id, params)
+    key = (decoder_id, thresholds.tobytes(), gains.tobytes(), max_points, repr(stages),
+           objective, max_intended_increase)
     cache = _cache(request)
     result = cache.get(key)
     if result is None:
         try:
             result = await jobs.call(work.evaluate, session_path, decoder_path,
-                                     thresholds.tolist(), gains.tolist(), max_points)
+                                     thresholds.tolist(), gains.tolist(), max_points, stages,
+                                     objective, max_intended_increase)
         except ValueError as exc:
             raise ApiError(409, f"decoder {decoder_id!r}: cannot evaluate: {exc}") from None
         cache.put(key, result)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from ... import __version__
-from ..auth import presented_token, token_ok
+from ..access import principal_of
 from ..deps import StoreDep
 from ..schemas import Health
 
@@ -14,11 +14,13 @@ router = APIRouter(tags=["health"])
 
 @router.get("/api/health", response_model=Health, response_model_exclude_none=True)
 async def health(request: Request, store: StoreDep) -> dict:
-    """``{status, version}`` for anyone (a probe needs no token); with the token (header,
-    ``?token=`` or cookie) also the ``sessions``, ``decoders`` and ``jobs_running`` counts,
-    which say what the store holds and are nobody else's business."""
+    """``{status, version}`` for anyone (a probe needs no token); signed in (a token in the
+    header, ``?token=`` or cookie, or a session) also the ``sessions``, ``decoders`` and
+    ``jobs_running`` counts, which say what the store holds and are nobody else's business."""
     out = {"status": "ok", "version": __version__}
-    presented = presented_token(request.headers, request.query_params, request.cookies)
-    if token_ok(request.app.state.settings.token, presented):
+    state = store.seals.state  # the audit trail, verified at start: for probes too
+    if state is not None and not state["ok"]:
+        out["audit"] = state["state"]  # "locked"; absent while the trail verifies
+    if principal_of(request.scope) is not None:
         out.update(store.counts())
     return out

@@ -4,6 +4,7 @@ task fields). Read from the parameter model and the request models themselves.""
 
 from __future__ import annotations
 
+import typing
 from typing import Any
 
 import annotated_types
@@ -11,7 +12,13 @@ from fastapi import APIRouter
 from pydantic import BaseModel
 
 from ... import params
-from ..schemas import FrontierRequest, OptimizeRequest, SimulateRequest, TrainRequest
+from ..schemas import (
+    FrontierRequest,
+    OptimizeRequest,
+    SessionPatch,
+    SimulateRequest,
+    TrainRequest,
+)
 from .live import StartRequest, TaskRequest
 
 router = APIRouter(tags=["limits"])
@@ -28,6 +35,9 @@ def field_limits(model: type[BaseModel]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name, field in model.model_fields.items():
         kind = field.annotation
+        given = typing.get_args(kind)
+        if type(None) in given and len(given) == 2:  # optional, e.g. max_intended_increase
+            kind = next(a for a in given if a is not type(None))
         if kind not in (int, float):
             continue
         entry: dict[str, Any] = {"type": "integer" if kind is int else "number"}
@@ -43,6 +53,38 @@ def field_limits(model: type[BaseModel]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def text_limits(model: type[BaseModel]) -> dict[str, dict[str, Any]]:
+    """The text fields of a request model: ``{name: {"type": "text", "max_length"}}``."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, field in model.model_fields.items():
+        for constraint in field.metadata:
+            if isinstance(constraint, annotated_types.MaxLen) and name != "reason":
+                out[name] = {"type": "text", "max_length": constraint.max_length}
+    return out
+
+
+def list_limits(model: type[BaseModel], name: str) -> dict[str, Any]:
+    """A list field of numbers: its length bounds and every item's bounds (``"items"``)."""
+    field = model.model_fields[name]
+    entry: dict[str, Any] = {"type": "list"}
+    for constraint in field.metadata:
+        if isinstance(constraint, annotated_types.MinLen):
+            entry["min_length"] = constraint.min_length
+        if isinstance(constraint, annotated_types.MaxLen):
+            entry["max_length"] = constraint.max_length
+    item = typing.get_args(field.annotation)[0]
+    item_entry: dict[str, Any] = {"type": "number"}
+    for constraint in getattr(item, "__metadata__", ()):
+        for part in getattr(constraint, "metadata", [constraint]):
+            bound = _BOUNDS.get(type(part))
+            if bound is not None:
+                key, exclusive = bound
+                item_entry[key] = getattr(part, _ATTR[type(part)])
+                item_entry[f"{key}_exclusive"] = exclusive
+    entry["items"] = item_entry
+    return entry
+
+
 class LimitsOut(BaseModel):
     params: dict[str, Any]
     simulate: dict[str, Any]
@@ -51,6 +93,7 @@ class LimitsOut(BaseModel):
     frontier: dict[str, Any]
     live: dict[str, Any]
     task: dict[str, Any]
+    session: dict[str, Any] = {}
 
 
 @router.get("/api/limits", response_model=LimitsOut)
@@ -62,7 +105,9 @@ def get_limits() -> dict[str, Any]:
         "simulate": field_limits(SimulateRequest),
         "train": field_limits(TrainRequest),
         "optimize": field_limits(OptimizeRequest),
-        "frontier": field_limits(FrontierRequest),
+        "frontier": {**field_limits(FrontierRequest),
+                     "weights": list_limits(FrontierRequest, "weights")},
         "live": field_limits(StartRequest),
         "task": field_limits(TaskRequest),
+        "session": text_limits(SessionPatch),
     }

@@ -16,8 +16,10 @@ from pydantic import BaseModel, Field, create_model
 
 from ...evaluate.metrics import HOLD_WINDOW
 from ...live import FaultCounts, LiveBridge, LoopStats
+from ..deps import ActorDep, StoreDep
 from ..errors import ApiError
-from ..schemas import Strict
+from ..events import record_live
+from ..schemas import Reason, Strict
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +63,20 @@ class LslSpec(Strict):
     max_backlog: int = Field(3, ge=1, le=3000)
 
 
-SourceSpec = Annotated[ReplaySpec | SimulatorSpec | LslSpec, Field(discriminator="kind")]
+class LslRawSpec(Strict):
+    """Raw EMG (500 Hz - 4 kHz, up to 32 channels) and/or raw neural (30 kHz) LSL streams, by
+    name or type (exactly one; a type may match one EMG and one neural stream), turned into
+    the decoder's 30 Hz features by the same extractors as a raw import."""
+
+    kind: Literal["lsl-raw"]
+    name: str | None = Field(None, max_length=200)
+    type: str | None = Field(None, max_length=200)
+    timeout_s: float = Field(1.0, gt=0, le=60, description="how long to look for the streams")
+    max_backlog: int = Field(3, ge=1, le=3000, description="feature frames kept waiting")
+
+
+SourceSpec = Annotated[ReplaySpec | SimulatorSpec | LslSpec | LslRawSpec,
+                       Field(discriminator="kind")]
 
 
 class StartRequest(Strict):
@@ -72,6 +87,13 @@ class StartRequest(Strict):
                                    "this name")
     top_speed: float = Field(1.0, gt=0, le=10,
                              description="velocity DOFs: full ranges per second at output 1")
+    reason: Reason = None
+
+
+class LiveAction(Strict):
+    """Stop or resume: why, for the audit log."""
+
+    reason: Reason = None
 
 
 class TickOut(BaseModel):
@@ -142,6 +164,7 @@ class TaskRequest(Strict):
     source: SourceSpec | None = Field(
         None, description="when no loop runs (real) or for a virtual run; default simulator",
     )
+    reason: Reason = None
 
 
 class TaskOut(BaseModel):
@@ -175,23 +198,40 @@ def get_live(request: Request) -> dict[str, Any]:
 
 
 @router.post("/api/live/start", response_model=LiveOut)
-def start_live(body: StartRequest, request: Request) -> dict[str, Any]:
-    """Start decoding (replacing a running loop, whose hand first ramps to rest)."""
-    return _live(request).start_loop(body.decoder, body.source.model_dump(),
-                                     top_speed=body.top_speed, lsl_outlet=body.lsl_outlet)
+def start_live(body: StartRequest, request: Request, store: StoreDep,
+               actor: ActorDep) -> dict[str, Any]:
+    """Start decoding (replacing a running loop, whose hand first ramps to rest). Audited
+    (``live.start``) with ``reason`` in the name of the signed-in account."""
+    status = _live(request).start_loop(body.decoder, body.source.model_dump(),
+                                       top_speed=body.top_speed, lsl_outlet=body.lsl_outlet)
+    record_live(store, actor, "live.start", status,
+                reason=body.reason or f"start live decoding ({body.source.kind})")
+    return status
 
 
 @router.post("/api/live/stop", response_model=LiveOut)
-def stop_live(request: Request) -> dict[str, Any]:
-    """Ramp every command to rest, then stop (cancels a real-time task)."""
-    return _live(request).service.stop()
+def stop_live(request: Request, store: StoreDep, actor: ActorDep,
+              body: LiveAction | None = None) -> dict[str, Any]:
+    """Ramp every command to rest, then stop (cancels a real-time task). Audited
+    (``live.stop``)."""
+    bridge = _live(request)
+    before = bridge.service.status()
+    status = bridge.service.stop()
+    if before.get("state") not in (None, "stopped"):
+        record_live(store, actor, "live.stop", {**before, "state": status.get("state")},
+                    reason=(body.reason if body else None) or "stop live decoding")
+    return status
 
 
 @router.post("/api/live/resume", response_model=LiveOut)
-def resume_live(request: Request) -> dict[str, Any]:
+def resume_live(request: Request, store: StoreDep, actor: ActorDep,
+                body: LiveAction | None = None) -> dict[str, Any]:
     """Leave state ``fault``: the commands ramp back from rest to what the decoder says.
-    409 when the loop holds no fault."""
-    return _live(request).service.resume()
+    409 when the loop holds no fault. Audited (``live.resume``)."""
+    status = _live(request).service.resume()
+    record_live(store, actor, "live.resume", status,
+                reason=(body.reason if body else None) or "resume after a fault")
+    return status
 
 
 @router.websocket("/api/live/ws")
@@ -229,7 +269,8 @@ async def live_ws(websocket: WebSocket) -> None:
 
 
 @router.post("/api/live/task", response_model=TaskOut, status_code=202)
-def start_task(body: TaskRequest, request: Request) -> dict[str, Any]:
+def start_task(body: TaskRequest, request: Request, store: StoreDep,
+               actor: ActorDep) -> dict[str, Any]:
     """Run a hand-matching task: the conditions in blocks, randomised and counterbalanced,
     blinded. Conditions: ``kf`` the unmodified Kalman filter (thresholds 0, gains 1,
     position control on every DOF, whatever the clinician set); ``mkf`` the default
@@ -237,17 +278,27 @@ def start_task(body: TaskRequest, request: Request) -> dict[str, Any]:
     ``current`` and ``v<n>`` stored parameter versions with their own position / velocity
     modes. Real time uses the running loop (or starts one with ``source``, default the
     simulator); ``clock: "virtual"`` runs a private simulated-time loop."""
-    return _live(request).start_task(
+    task = _live(request).start_task(
         body.decoder, movements=body.movements,
         conditions=body.conditions, clock=body.clock,
         source=None if body.source is None else body.source.model_dump(), seed=body.seed,
         trials=body.trials, duration_s=body.duration_s, rest_s=body.rest_s,
         target=body.target, window=body.window)
+    if body.clock == "real":  # a real-time task drives the hand
+        record_live(store, actor, "live.task", {"decoder": task.get("decoder"),
+                                                "state": task.get("state")},
+                    reason=body.reason or "hand-matching task",
+                    details={"task": task.get("id"), "conditions": body.conditions})
+    return task
 
 
 @router.get("/api/live/task/{task_id}", response_model=TaskOut)
-def get_task(task_id: str, request: Request) -> dict[str, Any]:
+def get_task(task_id: str, request: Request, store: StoreDep) -> dict[str, Any]:
     """Progress while running (nothing about which condition is on); when done, per trial
     and per condition the intended and unintended RMSE and the hold duration, after one lag
-    alignment for all conditions."""
-    return _live(request).service.task(task_id)
+    alignment for all conditions, and ``result.statistics``: the paper's tests per metric
+    with a verdict per pair of conditions (``handtune.evaluate.taskstats``). A finished task
+    is kept in the store for the report and the CSV export."""
+    from ...report import record_task
+
+    return record_task(store, _live(request).task(task_id))

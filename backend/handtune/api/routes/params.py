@@ -68,7 +68,8 @@ async def put_params(decoder_id: str, body: ParamsPut, store: StoreDep, actor: A
 
     new, _ = await anyio.to_thread.run_sync(functools.partial(
         store.update_params, decoder_id, change, expected_version=expected,
-        actor=actor.name, source=actor.source, reason=body.reason))
+        actor=actor.name, source=actor.source, reason=body.reason, user=actor.user,
+        note=actor.note))
     return _answer(new)
 
 
@@ -86,7 +87,8 @@ async def patch_dof(decoder_id: str, dof: str, body: DofPatch, store: StoreDep, 
 
     new, _ = await anyio.to_thread.run_sync(functools.partial(
         store.update_params, decoder_id, change, expected_version=parse_if_match(if_match),
-        actor=actor.name, source=actor.source, reason=body.reason))
+        actor=actor.name, source=actor.source, reason=body.reason, user=actor.user,
+        note=actor.note))
     return _answer(new)
 
 
@@ -103,7 +105,8 @@ def revert_params(decoder_id: str, body: Revert, store: StoreDep,
     old = store.params(decoder_id, body.version)
     new, _ = store.update_params(
         decoder_id, lambda current: old, actor=actor.name, source=actor.source,
-        reason=body.reason or f"revert to version {body.version}",
+        reason=body.reason or f"revert to version {body.version}", user=actor.user,
+        note=actor.note,
     )
     return _answer(new)
 
@@ -116,4 +119,7 @@ def apply_result(decoder_id: str, body: ApplyResult, store: StoreDep,
     thresholds, gains, label = services.job_parameters(store, decoder_id, body.job, body.point)
     return _answer(services.apply_parameters(store, decoder_id, thresholds, gains,
                                              actor=actor.name, reason=body.reason or
-                                             f"apply {label}"))
+                                             f"apply {label}", user=actor.user,
+                                             note=actor.note,
+                                             stages=services.job_stages(store, body.job,
+                                                                        body.point)))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 import zipfile
 from pathlib import Path
@@ -13,12 +12,11 @@ import anyio
 from fastapi import APIRouter, Query, Request, Response
 
 from ... import services
-from ...session import load_session
-from ...store import session_summary
+from ...session import MAX_ZIP_MEMBERS, zip_members
 from .. import work
-from ..deps import JobsDep, SettingsDep, StoreDep
-from ..errors import ApiError
-from ..schemas import SessionOut, SimulateRequest, Traces
+from ..deps import ActorDep, JobsDep, SettingsDep, StoreDep
+from ..errors import ApiError, out_of_space, storage_full
+from ..schemas import SessionOut, SessionPatch, SimulateRequest, Traces
 from ..text import ascii_int
 from ..upload import receive_upload
 
@@ -57,6 +55,9 @@ def detect_format(path: Path, filename: str, requested: str) -> list[str]:
     with open(path, "rb") as f:
         head = f.read(128)
     if head.startswith(b"PK\x03\x04"):
+        members = zip_members(path)
+        if members is None or members > MAX_ZIP_MEMBERS:
+            return ["session"]  # load_session names the problem (cut short, too many members)
         try:
             with zipfile.ZipFile(path) as archive:
                 keys = {n[:-4] for n in archive.namelist() if n.endswith(".npy")}
@@ -83,39 +84,61 @@ async def upload_session(
         "file format; auto: by content (format-1 .npz, raw .npz, .mat, NinaPro .mat)"))] = "auto",
 ) -> dict:
     """Upload a session as multipart form field ``file``; it is streamed to disk, validated
-    (or imported) and stored. 422 names what is wrong; nothing is stored then."""
+    (or imported) in the worker pool within the memory budget (docs/formats.md, "Memory
+    budget") and stored. 422 names what is wrong, 413 what is too large, 408 a stalled body,
+    429 too many uploads at once, 507 a full disk; nothing is stored then."""
+    active = getattr(request.app.state, "uploads", 0)
+    if active >= settings.max_uploads:
+        raise ApiError(429, f"uploads: {active} uploads are in progress, the most this server "
+                            f"takes at once (settings.max_uploads); try again shortly",
+                       headers={"Retry-After": "5"})
+    request.app.state.uploads = active + 1
     dest = store.tmp_path(".upload")
     out = store.tmp_path(".npz")
     named: Path | None = None
     try:
-        upload = await receive_upload(request, dest, max_bytes=settings.upload_max_bytes)
+        upload = await receive_upload(request, dest, max_bytes=settings.upload_max_bytes,
+                                      idle_s=settings.upload_idle_s)
         # Under its own (sanitised) name, so that validation messages name the user's file.
         named = store.tmp_path("") / upload.filename
-        named.parent.mkdir()
+        try:
+            named.parent.mkdir()
+        except OSError as exc:
+            if out_of_space(exc):
+                raise storage_full(exc, "file: storing the upload") from None
+            raise
         os.replace(upload.path, named)
         upload = dataclasses.replace(upload, path=named)
         formats = detect_format(upload.path, upload.filename, format)
+        # Validation and imports run in the worker pool: the arrays never enter this process.
         if formats == ["session"]:
-            session = await anyio.to_thread.run_sync(functools.partial(
-                load_session, upload.path, max_bytes=settings.upload_max_bytes))
-            summary, path = session_summary(session), upload.path
-        else:  # importers (feature extraction can be heavy): in the worker pool
-            session = None
+            done = await jobs.call(work.run_job, None, work.validate_upload,
+                                   (str(upload.path), str(out), settings.upload_max_bytes,
+                                    settings.import_memory_bytes))
+            summary, path = done["summary"], Path(done["path"])
+            source = "upload"
+        else:
+            limits = {"memory_bytes": settings.import_memory_bytes,
+                      "stream_bytes": settings.raw_stream_bytes}
             summary = await jobs.call(work.run_job, None, work.import_session,
-                                      (str(upload.path), formats, str(out)))
+                                      (str(upload.path), formats, str(out), limits))
             path = out
+            # A raw recording's features were computed here; a .mat / NinaPro file converted.
+            source = "recording" if formats == ["raw"] else "import"
 
         def add() -> dict:
             return store.add_session(path, summary, original_name=upload.filename,
-                                     source="upload", session=session)
+                                     source=source)
 
         return await anyio.to_thread.run_sync(add)
     finally:
+        request.app.state.uploads = getattr(request.app.state, "uploads", 1) - 1
         dest.unlink(missing_ok=True)
         out.unlink(missing_ok=True)
         if named is not None:
             named.unlink(missing_ok=True)
-            named.parent.rmdir()
+            if named.parent.is_dir():
+                named.parent.rmdir()
 
 
 @router.post("/api/sessions/simulate", status_code=201, response_model=SessionOut)
@@ -146,6 +169,17 @@ def list_sessions(store: StoreDep) -> list[dict]:
 @router.get("/api/sessions/{session_id}", response_model=SessionOut)
 def get_session(session_id: str, store: StoreDep) -> dict:
     return store.get_session(session_id)
+
+
+@router.patch("/api/sessions/{session_id}", response_model=SessionOut)
+def patch_session(session_id: str, body: SessionPatch, store: StoreDep,
+                  actor: ActorDep) -> dict:
+    """Change the session's ``participant`` and / or ``notes`` (fields left out stay; ``""``
+    clears). Each changed field is an audit event ``session.<id>.<field>`` with the old and
+    new value, who and why."""
+    changes = {k: getattr(body, k) for k in ("participant", "notes") if k in body.model_fields_set}
+    by = actor.by() if hasattr(actor, "by") else {"actor": actor.name, "source": actor.source}
+    return store.update_session(session_id, changes, by=by, reason=body.reason)
 
 
 @router.delete("/api/sessions/{session_id}", status_code=204)

@@ -1,4 +1,5 @@
-"""The viser 3D hand's address for the page (the app factory starts the viewer)."""
+"""The viser 3D hand's address for the page (the app factory starts the viewer; it is served
+through :mod:`.viewer_proxy` under ``/viewer/``, behind the sign-in)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from typing import Any
 
 from fastapi import APIRouter, Request
 from pydantic import BaseModel
+
+from .viewer_proxy import viewer_path, viewer_upstream
 
 router = APIRouter(tags=["live"])
 
@@ -16,10 +19,9 @@ class ViewerOut(BaseModel):
 
 @router.get("/api/viewer", response_model=ViewerOut)
 def get_viewer(request: Request) -> dict[str, Any]:
-    """The 3D hand viewer's address, for the page's iframe: the host this request came to
-    (so a browser on another machine, or through Docker's port mapping, reaches it) at the
-    viewer's port."""
-    viewer = getattr(request.app.state, "viewer", None)
-    if viewer is None:
+    """The 3D hand viewer's address, for the page's iframe: ``/viewer/`` of the address this
+    request came to (the same origin, port and sign-in as the page; viser itself listens on
+    loopback only)."""
+    if viewer_upstream(request.app) is None:
         return {"url": None}
-    return {"url": str(request.url.replace(port=viewer.port, path="/", query="", fragment=""))}
+    return {"url": viewer_path(request)}

@@ -1,0 +1,144 @@
+"""The 3D hand behind the same door (docs/security.md, "One port"): viser's page and its
+WebSocket, proxied under ``/viewer/`` of the app's own origin, so that the same sign-in and
+roles apply; viser itself listens on 127.0.0.1 only.
+
+viser's client opens its WebSocket at its own address with ``http`` replaced by ``ws``, the
+query dropped and a trailing ``/`` removed (viser ``client/src/App.tsx``,
+``getDefaultServerFromUrl``): the page at ``/viewer/`` connects to ``/viewer``. The client
+offers the subprotocol ``viser-v<version>``, which the server checks; it is passed through.
+The router is mounted with ``require("viewer")``: every signed-in role may watch the hand
+(nothing in the viewer reaches the hand).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from typing import Any
+from urllib.parse import urlsplit
+
+import httpx
+from fastapi import APIRouter, Request, WebSocket
+from fastapi.responses import RedirectResponse, Response, StreamingResponse
+from starlette.background import BackgroundTask
+
+from ..errors import ApiError
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(include_in_schema=False)
+
+PREFIX = "/viewer"
+MAX_MESSAGE = 50 * 1024 * 1024  # viser's own limit for one message
+PASSED_HEADERS = ("content-type", "content-length", "content-encoding", "cache-control",
+                  "etag", "last-modified")
+
+
+def viewer_upstream(app: Any) -> tuple[str, int] | None:
+    """``(host, port)`` of the viser server the live services started, None without one."""
+    live = getattr(app.state, "live", None)
+    service = getattr(live, "service", live)
+    url = getattr(service, "viewer_url", None)
+    if url is None:
+        viewer = getattr(app.state, "viewer", None)  # an app that runs viser itself
+        url = getattr(viewer, "url", None)
+    if not url:
+        return None
+    parts = urlsplit(url)
+    host = parts.hostname or "127.0.0.1"
+    if host in ("localhost", "0.0.0.0", "::", ""):
+        host = "127.0.0.1"
+    return host, int(parts.port or 80)
+
+
+def viewer_path(request: Request) -> str:
+    """The proxied viewer's address as this request reached the server (``GET /api/viewer``)."""
+    return str(request.url.replace(path=f"{PREFIX}/", query="", fragment=""))
+
+
+@router.get(PREFIX)
+async def viewer_root() -> RedirectResponse:
+    return RedirectResponse(f"{PREFIX}/", status_code=307)
+
+
+@router.api_route(PREFIX + "/{path:path}", methods=["GET", "HEAD"])
+async def viewer_http(path: str, request: Request) -> Response:
+    """viser's page and files, streamed as viser sends them (gzip included)."""
+    upstream = viewer_upstream(request.app)
+    if upstream is None:
+        raise ApiError(503, f"{PREFIX}/: no 3D viewer runs (live services off or no viewer "
+                            "port)")
+    host, port = upstream
+    client = httpx.AsyncClient(timeout=httpx.Timeout(30.0, connect=5.0))
+    forwarded = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
+    try:
+        answer = await client.send(
+            client.build_request(request.method, f"http://{host}:{port}/{path}",
+                                 headers=forwarded, params=request.query_params),
+            stream=True)
+    except httpx.HTTPError as exc:
+        await client.aclose()
+        raise ApiError(502, f"{PREFIX}/{path}: the 3D viewer does not answer ({exc})") from None
+    headers = {k: v for k, v in answer.headers.items() if k.lower() in PASSED_HEADERS}
+    headers.setdefault("cache-control", "no-store")
+    headers["x-frame-options"] = "SAMEORIGIN"
+
+    async def close() -> None:
+        await answer.aclose()
+        await client.aclose()
+
+    return StreamingResponse(answer.aiter_raw(), status_code=answer.status_code,
+                             headers=headers, background=BackgroundTask(close))
+
+
+@router.websocket(PREFIX)
+@router.websocket(PREFIX + "/")
+async def viewer_ws(websocket: WebSocket) -> None:
+    """viser's WebSocket, both ways, message by message."""
+    import websockets
+    from websockets.asyncio.client import connect
+
+    upstream = viewer_upstream(websocket.app)
+    if upstream is None:
+        await websocket.close(code=1013, reason="no 3D viewer runs")
+        return
+    host, port = upstream
+    offered = list(websocket.scope.get("subprotocols") or [])
+    try:
+        viser = await connect(
+            f"ws://{host}:{port}/", subprotocols=offered or None, max_size=MAX_MESSAGE,
+            compression=None, open_timeout=10)
+    except (OSError, websockets.exceptions.WebSocketException, TimeoutError) as exc:
+        log.warning("viewer proxy: cannot reach viser at %s:%s: %s", host, port, exc)
+        await websocket.close(code=1011, reason="the 3D viewer does not answer")
+        return
+    await websocket.accept(subprotocol=viser.subprotocol)
+
+    async def to_browser() -> None:
+        async for message in viser:
+            if isinstance(message, bytes):
+                await websocket.send_bytes(message)
+            else:
+                await websocket.send_text(message)
+
+    async def to_viser() -> None:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data = message.get("bytes")
+            await viser.send(data if data is not None else message.get("text", ""))
+
+    tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        await viser.close()
+        with contextlib.suppress(Exception):
+            await websocket.close()

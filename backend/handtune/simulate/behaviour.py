@@ -1,0 +1,252 @@
+"""How a simulated participant behaves online, with visual feedback of the hand: the
+hand-matching task of George et al., "Intuitive Neuromyoelectric Control of a Dexterous
+Bionic Arm Using a Modified Kalman Filter", sec. 2.10 (docs/simulator.md has every value's
+source and the calibration against the paper's Fig. 8).
+
+:class:`Behaviour` holds the parameters, :class:`Controller` the per-tick state machine that
+turns what the participant sees (the target and the hand, ``reaction`` ticks late) into what
+they intend (the 6-DOF intent that drives :class:`~.participant.ParticipantStream`). Per DOF:
+
+1. **Plan.** When the seen target changes, the participant plans a minimum-jerk movement of
+   ``ramp_s`` from the effort they exert now to ``target / g``, ``g`` their internal model of
+   the hand's gain in that direction, with a lead of ``lead_s`` on the ramp (the inverse of
+   the hand's sluggishness: a pulse, then the step).
+2. **Correct.** After the planned movement (``ramp_s + gate_s``), they integrate what they
+   see of the error, ``e += integral * dt * w * (T - c)_band / g``: crossover-like, the rate
+   divided by the gain they believe the hand has (a more sensitive hand, gentler
+   corrections), an intermittent dead band of ``band`` (no correction while the hand is
+   that close), weight ``w`` 1 on the target's DOFs and ``attend`` on the others. When the
+   hand does not move at all although the target is away from rest (a threshold's dead
+   zone) the rate is ``push`` times higher.
+3. **Learn.** At the end of each hold they compare what the hand did with the effort that did
+   it (means over the hold after ``ramp_s + settle_s``) and move their gain model toward the
+   observed gain by ``learn`` (that direction) and ``learn * generalise`` (all others).
+4. **Noise.** Effort = plan + correction, times (1 + slow drift + motor noise + tremor): a
+   slow AR(1) drift (``drift_sd``, ``drift_tau_s``), signal-dependent motor noise (AR(1),
+   ``motor_sd``, ``motor_tau_s``) and physiological tremor (``tremor_sd`` at 8-12 Hz); plus,
+   on the DOFs the target does not move, a co-activation drawn per trial (``spill_sd`` times
+   the planned effort's largest magnitude).
+
+``wobble`` is the share of the preset's slow multiplicative fluctuation (``Preset.wobble_sd``,
+open-loop mimicry without feedback) that remains in the feature stream online; the drift and
+motor noise above replace the rest.
+
+:meth:`Behaviour.proportional` is the old closed loop (intent = T + correction (T - c) + e),
+kept for participants without a behaviour model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+_NOISE_BLOCK = 256  # ticks of behaviour noise drawn at a time
+
+
+@dataclasses.dataclass(frozen=True)
+class Behaviour:
+    """Parameters of a participant in the closed-loop task (times in s, rates per s)."""
+
+    reaction_s: float | None = None  # perception delay; None: the participant's lag_samples
+    decision_s: tuple[float, float] = (0.0, 0.0)  # extra time to start a new movement: mean, sd
+    ramp_s: float = 0.5  # planned movement time toward a new target
+    lead_s: float = 0.3  # lead on the planned ramp (inverse of the hand's lag)
+    correction: float = 0.0  # proportional correction on the seen error (per unit gain)
+    integral: float = 1.0  # integral correction rate (1/s, per unit gain)
+    gate_s: float = 0.3  # integral correction starts this long after the planned movement
+    band: float = 0.02  # intermittent dead band on the seen error
+    attend: float = 0.5  # weight of the corrections on DOFs the target does not move
+    push: float = 3.0  # correction rate multiplier while the hand does not move at all
+    still: float = 0.02  # |seen command| below which the hand "does not move"
+    learn: float = 0.3  # trial-by-trial learning rate of the gain model
+    generalise: float = 0.5  # share of that learning applied to the other directions
+    settle_s: float = 1.0  # the learning uses the hold from ramp_s + settle_s on
+    gain_range: tuple[float, float] = (0.3, 3.0)  # believed gains are kept in this range
+    effort_limit: float = 1.5  # |intent| is clipped here (an extra effort saturates)
+    integral_limit: float = 1.0  # |integral correction| is clipped here
+    drift_sd: float = 0.05  # slow drift of effort during a hold (multiplicative sd)
+    drift_tau_s: float = 3.0
+    motor_sd: float = 0.03  # signal-dependent motor noise (multiplicative sd)
+    motor_tau_s: float = 0.1
+    tremor_sd: float = 0.01  # physiological tremor (multiplicative amplitude)
+    tremor_hz: tuple[float, float] = (8.0, 12.0)  # its frequency, per participant
+    spill_sd: float = 0.1  # per-trial co-activation of the DOFs not moved, per unit effort
+    wobble: float = 0.2  # share of the preset's slow feature wobble that remains online
+    involuntary: float = 1.0  # share of the preset's slow involuntary activity online
+
+    @classmethod
+    def proportional(cls, correction: float = 0.3, integral: float = 0.0,
+                     reaction_s: float | None = None) -> Behaviour:
+        """The old closed loop: intent = T + correction (T - c) + e, e += integral dt (T - c),
+        e reset when the target changes; no plan, learning, dead band or noise."""
+        return cls(
+            reaction_s=reaction_s, ramp_s=0.0, lead_s=0.0, correction=correction,
+            integral=integral, gate_s=0.0, band=0.0, attend=1.0, push=1.0, learn=0.0,
+            drift_sd=0.0, motor_sd=0.0, tremor_sd=0.0, spill_sd=0.0, wobble=1.0,
+            involuntary=1.0,
+        )
+
+    def replace(self, **changes: Any) -> Behaviour:
+        return dataclasses.replace(self, **changes)
+
+
+def _min_jerk(u: float) -> tuple[float, float]:
+    """Minimum-jerk profile s(u) and its derivative ds/du, u clipped to [0, 1]."""
+    if u >= 1.0:
+        return 1.0, 0.0
+    if u <= 0.0:
+        return 0.0, 0.0
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - u) ** 2
+
+
+class Controller:
+    """The participant's visuomotor loop for ``n`` DOFs (see the module docstring).
+
+    Args:
+        behaviour: the parameters.
+        n: number of DOFs (the decoder's, in its order).
+        reaction: perception delay in ticks.
+        rate_hz: tick rate.
+        rng: the behaviour's random stream.
+    """
+
+    def __init__(self, behaviour: Behaviour, n: int, reaction: int, rate_hz: float,
+                 rng: np.random.Generator):
+        b = self.behaviour = behaviour
+        self.n, self.reaction, self.dt = int(n), int(reaction), 1.0 / float(rate_hz)
+        self._rng = rng
+        # What was seen, a ring of reaction + 1 ticks: [target, command].
+        self._ring = np.zeros((self.reaction + 1, 2, self.n))
+        self._slot = 0
+        self.gain = np.ones((self.n, 2))  # believed gain per DOF and direction [pos, neg]
+        self.target = np.zeros(self.n)  # the target being pursued (as seen)
+        self.effort = np.zeros(self.n)  # planned + corrected effort, noise-free
+        self._start = np.zeros(self.n)
+        self._goal = np.zeros(self.n)
+        self._integral = np.zeros(self.n)
+        self._spill = np.zeros(self.n)
+        self._tau = 1e9  # time since the seen target changed
+        self._sum_effort = np.zeros(self.n)
+        self._sum_command = np.zeros(self.n)
+        self._n_sum = 0
+        self._drift = np.zeros(self.n)
+        self._motor = np.zeros(self.n)
+        self._rho_drift = float(np.exp(-self.dt / b.drift_tau_s))
+        self._rho_motor = float(np.exp(-self.dt / b.motor_tau_s))
+        self._kick_drift = float(np.sqrt(1.0 - self._rho_drift**2)) * b.drift_sd
+        self._kick_motor = float(np.sqrt(1.0 - self._rho_motor**2)) * b.motor_sd
+        self._noisy = b.drift_sd > 0 or b.motor_sd > 0 or b.tremor_sd > 0
+        if b.drift_sd > 0:
+            self._drift = rng.standard_normal(self.n) * b.drift_sd  # stationary start
+        self._tremor_w = 2 * np.pi * rng.uniform(*b.tremor_hz) * self.dt
+        self._tremor_phase = rng.uniform(0.0, 2 * np.pi, self.n)
+        self._kicks = np.zeros((0, 2, self.n))
+        self._k = 0
+        self._t = 0
+
+    # -- what the participant does each tick ---------------------------------------------------
+    def step(self, target: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """(n,) target shown and command the hand shows now -> (n,) intent now."""
+        b, dt = self.behaviour, self.dt
+        ring = self._ring
+        ring[self._slot, 0], ring[self._slot, 1] = target, command
+        self._slot = (self._slot + 1) % len(ring)
+        seen_target, seen = ring[self._slot]  # the oldest entry: seen `reaction` ticks late
+        if not np.array_equal(seen_target, self.target):
+            self._new_target(seen_target.copy())
+        self._tau += dt
+        if self._tau < 0:
+            plan = self._start
+        elif b.ramp_s > 0:
+            s, ds = _min_jerk(self._tau / b.ramp_s)
+            plan = self._start + (self._goal - self._start) * (s + b.lead_s / b.ramp_s * ds)
+        else:
+            plan = self._goal
+        error = self.target - seen
+        if b.band > 0:
+            error = np.sign(error) * np.maximum(np.abs(error) - b.band, 0.0)
+        moved = self.target != 0
+        gain = self._believed(np.where(moved, self.target, error))
+        if self._tau >= b.ramp_s + b.gate_s and b.integral > 0:
+            rate = b.integral * dt / gain
+            if b.attend != 1.0:
+                rate = rate * np.where(moved, 1.0, b.attend)
+            if b.push != 1.0 and self._tau >= b.ramp_s + b.gate_s + self.reaction * dt:
+                rate = rate * np.where(moved & (np.abs(seen) < b.still), b.push, 1.0)
+            np.clip(self._integral + rate * error, -b.integral_limit, b.integral_limit,
+                    out=self._integral)
+        effort = plan + self._integral
+        if b.correction:
+            effort = effort + b.correction * error / gain
+        self.effort = effort
+        if self._tau >= b.ramp_s + b.settle_s:
+            self._sum_effort += effort
+            self._sum_command += seen
+            self._n_sum += 1
+        intent = effort
+        if self._noisy:
+            intent = effort * (1.0 + self._noise())
+        if b.spill_sd:
+            intent = intent + self._spill
+        return np.clip(intent, -b.effort_limit, b.effort_limit)
+
+    # -- internals ------------------------------------------------------------------------------
+    def _believed(self, direction: np.ndarray) -> np.ndarray:
+        return np.where(direction >= 0, self.gain[:, 0], self.gain[:, 1])
+
+    def _new_target(self, target: np.ndarray) -> None:
+        b = self.behaviour
+        if b.learn > 0 and self._n_sum:
+            self._learn(self._sum_effort / self._n_sum, self._sum_command / self._n_sum)
+        self._sum_effort[:] = 0.0
+        self._sum_command[:] = 0.0
+        self._n_sum = 0
+        self._start = self.effort.copy()  # from the effort exerted now, correction included
+        self._integral = np.zeros(self.n)
+        self._goal = target / self._believed(target)
+        mean, sd = b.decision_s
+        self._tau = -max(mean + sd * self._rng.standard_normal(), 0.0) if (mean or sd) else 0.0
+        self.target = target
+        if b.spill_sd:
+            size = float(np.max(np.abs(self._goal)))
+            self._spill = np.where(target == 0, self._rng.normal(0.0, b.spill_sd, self.n), 0.0)
+            self._spill *= size
+
+    def _learn(self, effort: np.ndarray, command: np.ndarray) -> None:
+        """Trial-by-trial update of the gain model from the hold just ended."""
+        b = self.behaviour
+        for d in np.flatnonzero(self.target):
+            sign = np.sign(self.target[d])
+            if effort[d] * sign <= 0.05:
+                continue  # too little effort along the target to tell a gain
+            observed = float(np.clip(command[d] / effort[d], *b.gain_range))
+            j = 0 if sign > 0 else 1
+            own = self.gain[d, j]
+            self.gain += b.learn * b.generalise * (observed - self.gain)
+            self.gain[d, j] = own + b.learn * (observed - own)
+        np.clip(self.gain, *b.gain_range, out=self.gain)
+
+    def _noise(self) -> np.ndarray:
+        b = self.behaviour
+        if self._k >= len(self._kicks):
+            self._kicks = self._rng.standard_normal((_NOISE_BLOCK, 2, self.n))
+            self._k = 0
+        kick = self._kicks[self._k]
+        self._k += 1
+        self._drift = self._rho_drift * self._drift + self._kick_drift * kick[0]
+        self._motor = self._rho_motor * self._motor + self._kick_motor * kick[1]
+        self._t += 1
+        out = self._drift + self._motor
+        if b.tremor_sd:
+            out = out + b.tremor_sd * np.sin(self._tremor_w * self._t + self._tremor_phase)
+        return out
+
+
+# The calibrated participants of each preset (docs/simulator.md, "Calibration").
+ONLINE_BEHAVIOURS: dict[str, Behaviour] = {
+    "amputee-emg": Behaviour(),
+    "amputee-neural": Behaviour(),
+    "intact-semg": Behaviour(),
+}

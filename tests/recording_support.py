@@ -1,0 +1,139 @@
+"""Helpers of the signal and recording tests: a viewer that records what the hand shows, and a
+simulated participant behind real LSL outlets on loopback who follows that cue in lock step
+(closed loop).
+
+Lock step: the participant waits until the hand shows something new, then sends the raw
+samples of one 30 Hz frame (EMG and neural, with the sender's timestamps ``t0 + n / rate``)
+made from what it intends after seeing that cue, and keeps every sample and the cue it saw.
+handtune shows the next frame's cue once it has the frame: no frame and no cue is ever lost,
+whatever the machine's load, so the tests compare numbers, never timing.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+import numpy as np
+
+from handtune.session import DOF_NAMES
+from handtune.simulate import Participant
+from handtune.simulate.raw_stream import CueFollower, RawParticipantStream, lsl_stream_infos
+
+
+class CueViewer:
+    """Stands in for the viser hand: keeps each pose it is shown (the cue)."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.shown = 0
+        self.cue = np.zeros(len(DOF_NAMES))
+        self.url = None
+
+    def show(self, values, target, window) -> None:
+        with self.cond:
+            self.cue = np.array([values[d] for d in DOF_NAMES], dtype=np.float64)
+            self.shown += 1
+            self.cond.notify_all()
+
+    def stop(self) -> None:
+        pass
+
+
+class LockStepParticipant:
+    """A participant of ``preset``/``seed`` streaming raw signals over LSL (stream type
+    ``stream_type``, names ``<type>-emg`` and ``<type>-neural``), following ``viewer``.
+
+    Args:
+        on_frame: called with the frame index before that frame's samples are sent (a test
+            gives the clinician's commands there, at exact frames).
+    """
+
+    def __init__(self, viewer: CueViewer, *, preset: str = "amputee-emg", seed: int = 1,
+                 emg_rate_hz: float = 2000.0, neural_rate_hz: float | None = 30000.0,
+                 neural_electrodes: int | None = 16, faults: dict | None = None,
+                 on_frame: Callable[[int], None] | None = None, stream_type: str | None = None):
+        import pylsl
+
+        self.viewer = viewer
+        self.participant = Participant.from_preset(preset, seed)
+        self.raw = RawParticipantStream(self.participant, emg_rate_hz=emg_rate_hz,
+                                        neural_rate_hz=neural_rate_hz,
+                                        neural_electrodes=neural_electrodes, faults=faults)
+        self.follower = CueFollower(self.participant, seed=0)
+        self.stream_type = stream_type or f"handtune-test-{uuid.uuid4().hex[:8]}"
+        self.rates = {"emg": emg_rate_hz, "neural": neural_rate_hz}
+        infos = lsl_stream_infos(self.raw, name=self.stream_type, stream_type=self.stream_type)
+        self.outlets = {info.name().rsplit("-", 1)[1]: pylsl.StreamOutlet(info, chunk_size=0,
+                                                                           max_buffered=60)
+                        for info in infos}
+        self.on_frame = on_frame
+        self.t0 = pylsl.local_clock()
+        self.sent: dict[str, list[np.ndarray]] = {k: [] for k in self.outlets}
+        self.seen: list[np.ndarray] = []  # the cue seen before sending frame k
+        self.frames = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def spec(self) -> dict:
+        return {"kind": "lsl-raw", "name": None, "type": self.stream_type, "timeout_s": 5.0}
+
+    def start(self) -> LockStepParticipant:
+        self._thread = threading.Thread(target=self._run, daemon=True, name="participant")
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5)
+
+    def _run(self) -> None:
+        seen = 0
+        while not self._stop.is_set():
+            with self.viewer.cond:
+                if not self.viewer.cond.wait_for(
+                        lambda seen=seen: self.viewer.shown > seen or self._stop.is_set(),
+                        timeout=0.5):
+                    continue
+                if self._stop.is_set():
+                    return
+            # handtune waits for this frame now: a command given here takes effect at it (the
+            # call returns once applied, and the hand shows the cue the command made)
+            if self.on_frame is not None:
+                self.on_frame(self.frames)
+            with self.viewer.cond:
+                seen = self.viewer.shown
+                cue = self.viewer.cue.copy()
+            self.send(cue)
+
+    def send(self, cue: np.ndarray) -> None:
+        """One frame of raw samples made after seeing ``cue``."""
+        self.seen.append(np.asarray(cue, dtype=np.float64))
+        chunk = self.raw.frame(self.follower.step(cue))
+        for kind, x in chunk.items():
+            n0 = sum(len(a) for a in self.sent[kind])
+            stamps = self.t0 + (n0 + np.arange(len(x))) / self.rates[kind]
+            self.outlets[kind].push_chunk(x, stamps.tolist())
+            self.sent[kind].append(x)
+        self.frames += 1
+
+    def samples(self, kind: str) -> np.ndarray:
+        return np.concatenate(self.sent[kind])
+
+    def stream_free(self, rate_hz: float = 30.0, seconds: float = 1.0) -> None:
+        """Send ``seconds`` of rest frames at once (the monitor tests: no cue to follow)."""
+        for _ in range(round(seconds * rate_hz)):
+            self.send(np.zeros(len(DOF_NAMES)))
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, interval: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
