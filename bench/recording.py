@@ -10,8 +10,10 @@ recording costs the live loop's tick.
    flags), the raw-trace ring, the recording's feature extractors (EMG: 32 + 496 MAV features,
    neural: 96 threshold-crossing rates), the raw writer (to the temporary directory) and the
    recording's frame bookkeeping. Real-time factor = signal seconds / processing seconds;
-   the goal is >= 3. Then the same over real LSL outlets on loopback fed by a process on
-   another core, counting the acquisition thread's own CPU time (``time.thread_time``).
+   the goal is >= 3. Then the same over real LSL outlets on loopback fed in real time by a
+   process on the other core, counting the acquisition thread's own CPU time
+   (``time.thread_time``; both figures are CPU time, so other load on the core does not
+   count).
 2. **Tick cost**: the 30 Hz :class:`~handtune.live.LiveLoop` (a decoder of the standard
    simulated session, 720 channels, 48 selected; the closed-loop simulator as source) runs for
    ``loop-seconds`` in real time, alone, then beside a recording of the raw LSL streams (fed in
@@ -87,6 +89,12 @@ def _job(tmp: str, streams, dtypes):
                                  tmp_dir=tmp)
 
 
+def _cpu_seconds(pid: int) -> float:
+    """A process's user + system CPU time, all its threads (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def realtime_factor(seconds: float) -> None:
     from handtune.decoder.threads import blas_threads
     from handtune.live.acquisition import _Ring
@@ -153,7 +161,7 @@ def _sender(stream_type: str, seconds: float, realtime: bool, ready: object,
                for info in lsl_stream_infos(stream, name=stream_type, stream_type=stream_type)}
     frames = [stream.frame(np.zeros(6)) for _ in range(60)]  # 2 s, sent again and again
     ready.set()  # type: ignore[attr-defined]
-    time.sleep(1.0)  # the receiver opens its inlets
+    time.sleep(3.0)  # the receiver opens its inlets
     t0 = time.perf_counter()
     for k in range(round(seconds * 30)):
         if realtime:
@@ -173,7 +181,7 @@ def lsl_factor(seconds: float) -> None:
     stream_type = f"bench-{uuid.uuid4().hex[:6]}"
     ctx = multiprocessing.get_context("spawn")
     ready, done = ctx.Event(), ctx.Event()
-    sender = ctx.Process(target=_sender, args=(stream_type, seconds, False, ready, done),
+    sender = ctx.Process(target=_sender, args=(stream_type, seconds + 1, True, ready, done),
                          daemon=True)
     sender.start()
     ready.wait(60)
@@ -207,8 +215,9 @@ def lsl_factor(seconds: float) -> None:
         job.cancel()
     done.set()
     sender.join(10)
-    print(f"over LSL on loopback (sender on the other core): {got:.1f} s of signal took the "
-          f"acquisition thread {cpu[0]:.2f} s of CPU: real-time factor {got / cpu[0]:.1f}")
+    print(f"over LSL on loopback (sent in real time from the other core): {got:.1f} s of "
+          f"signal took the acquisition thread {cpu[0]:.2f} s of CPU: real-time factor "
+          f"{got / cpu[0]:.1f}")
 
 
 # -- the live loop's tick ---------------------------------------------------------------------------
@@ -254,6 +263,8 @@ def tick_cost(seconds: float) -> None:
                                 exclude=None, raw_max_bytes=64 * 1024**3, tmp_dir=tmp)["id"]
         if where is not None:
             time.sleep(1.5)
+        cpu0 = _cpu_seconds(proc._proc.pid) if proc is not None else 0.0
+        frames0 = proc.recording(ident)["source_frames"] if proc is not None else 0
         source = SimulatorSource(Participant.from_preset("amputee-emg", 0), decoder.dof_names_)
         loop = LiveLoop(decoder, source, params)
         loop.start()
@@ -265,8 +276,11 @@ def tick_cost(seconds: float) -> None:
             recorded = acq.counts.get("neural", 0) / NEURAL_RATE
             acq.stop()
             job.cancel()
+        process_rtf = None
         if proc is not None:
-            recorded = proc.recording(ident)["source_frames"] / 30.0
+            frames = proc.recording(ident)["source_frames"]
+            recorded = frames / 30.0
+            process_rtf = (frames - frames0) / 30.0 / (_cpu_seconds(proc._proc.pid) - cpu0)
             proc.command(ident, "cancel")
             proc.shutdown()
         if sender is not None:
@@ -276,7 +290,7 @@ def tick_cost(seconds: float) -> None:
         return {"ticks": s.ticks, "mean": s.cost_mean_ms, "p99": s.cost_p99_ms,
                 "max": s.cost_max_ms, "late": s.late, "dropped": s.dropped,
                 "jitter_p99": s.jitter_p99_ms, "recorded_s": recorded,
-                "priority": st.priority}
+                "priority": st.priority, "process_rtf": process_rtf}
 
     _pin(0)
     with blas_threads():
@@ -286,6 +300,9 @@ def tick_cost(seconds: float) -> None:
             r = loop_run(where)
             extra = (f"; {r['recorded_s']:.1f} s of raw signal recorded meanwhile"
                      if where else "")
+            if r["process_rtf"] is not None:
+                extra += (f" (the acquisition process, LSL threads included: real-time factor "
+                          f"{r['process_rtf']:.1f})")
             print(f"live loop tick {label}: {r['ticks']} ticks, cost mean {r['mean']:.3f} ms, "
                   f"p99 {r['p99']:.3f} ms, max {r['max']:.3f} ms; late {r['late']}, dropped "
                   f"{r['dropped']}; period jitter p99 {r['jitter_p99']:.3f} ms ({r['priority']})"

@@ -497,11 +497,11 @@ def test_raw_to_session_rejects_malformed_files(tmp_path):
 
 
 def test_raw_member_read_whole_is_size_checked(tmp_path, monkeypatch):
-    from handtune.features import raw
+    from handtune.features import raw, raw_source
 
     path = tmp_path / "raw.npz"
     np.savez_compressed(path, spike_times=np.zeros(200_000), kinematics=np.zeros((10, 1)))
-    monkeypatch.setattr(raw, "MAX_WHOLE_MEMBER_BYTES", 1_000_000)
+    monkeypatch.setattr(raw_source, "MAX_WHOLE_MEMBER_BYTES", 1_000_000)  # the sources' limit
     with raw._NpzSource(path) as source, pytest.raises(
         raw.RawFormatError, match="spike_times: declares 1600000 bytes"
     ):

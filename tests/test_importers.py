@@ -306,11 +306,12 @@ def test_ninapro_s1_imports_into_a_session_that_trains():
 def test_mat_variables_are_size_checked_before_loading(tmp_path, monkeypatch):
 
     from handtune import importers
+    from handtune.importers import matlab
 
     path = tmp_path / "bomb.mat"
     scipy.io.savemat(path, {"features": np.zeros((2000, 100))}, do_compression=True)
     assert path.stat().st_size < 50_000
-    monkeypatch.setattr(importers, "MAX_MAT_BYTES", 1_000_000)
+    monkeypatch.setattr(matlab, "MAX_MAT_BYTES", 1_000_000)  # the .mat reader's limit
     with pytest.raises(importers.ImportFormatError, match="declare 1600000 bytes, more than"):
         importers.import_mat(path)
     # v7.3 (HDF5, chunked and compressed): the same, from the datasets' declared shapes;

@@ -32,9 +32,15 @@ def test_frontend_dir_holds_the_page(monkeypatch, tmp_path):
         frontend_dir()
 
 
+# XML namespace names are identifiers that look like addresses; nothing is fetched from them.
+NAMESPACES = ("http://www.w3.org/2000/svg", "http://www.w3.org/1999/xlink")
+
+
 def test_no_module_fetches_from_the_internet():
     for path in (frontend_dir() / "js").glob("*.js"):
         text = path.read_text()
+        for name in NAMESPACES:
+            text = text.replace(name, "")
         assert "http://" not in text and "https://" not in text, path.name
 
 

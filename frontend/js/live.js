@@ -118,17 +118,19 @@ async function loadViewer() {
 function sourceFields() {
   const kind = $("#live-source").value;
   $("#live-replay-field").hidden = kind !== "replay";
-  $("#live-lsl-field").hidden = kind !== "lsl";
+  $("#live-lsl-field").hidden = kind !== "lsl" && kind !== "lsl-raw";
 }
 
 function sourceBody() {
   const kind = $("#live-source").value;
   const source = { kind };
   if (kind === "replay" && $("#live-replay-session").value) source.session = $("#live-replay-session").value;
-  if (kind === "lsl") {
+  if (kind === "lsl" || kind === "lsl-raw") {
     const name = $("#live-lsl-name").value.trim();
     if (!name) throw new Error("LSL: enter the stream's name (or type).");
-    source.name = name;
+    // lsl-raw: the raw streams' type (EMG and neural share it), or name=<one stream>
+    if (kind === "lsl-raw" && !name.startsWith("name=")) source.type = name;
+    else source.name = name.replace(/^name=/, "");
   }
   return source;
 }

@@ -6,7 +6,7 @@
 import { movementWords, phaseWords } from "./cue_words.js";
 
 const DOFS = ["thumb flexion", "thumb abduction", "index flexion", "middle flexion", "wrist flexion", "wrist pronation"];
-const view = { ws: null, retry: 0, last: null, pollTimer: null, receivedAt: 0 };
+const view = { ws: null, retry: 0, last: null, pollTimer: null, receivedAt: 0, bars: false };
 window.handtunePatient = view; // for tests
 
 const $ = (id) => document.getElementById(id);
@@ -51,7 +51,7 @@ function tick() {
 
 function drawBars(cue) {
   const svg = $("patient-bars");
-  if (svg.hidden) return;
+  if (!view.bars) return; // the hand is shown instead
   const ns = "http://www.w3.org/2000/svg";
   const parts = [];
   DOFS.forEach((name, i) => {
@@ -109,7 +109,9 @@ async function loadHand() {
     $("patient-hand").src = target.toString();
     $("patient-hand").hidden = false;
   } catch {
-    $("patient-bars").hidden = false; // the same cue, as a bar per joint
+    view.bars = true; // no viewer: the same cue, as a bar per joint
+    $("patient-bars").removeAttribute("hidden");
+    if (view.last) drawBars(view.last.cue || []);
   }
 }
 

@@ -7,7 +7,7 @@
 // second (polling GET /api/signals when it is closed).
 
 import { get, post } from "./api.js";
-import { CONFIG, plotly } from "./charts.js";
+import { CONFIG, baseLayout, plotly } from "./charts.js";
 import { on, state } from "./state.js";
 import { $, clearError, fmt, guarded, h, showError } from "./ui.js";
 
@@ -225,13 +225,16 @@ async function drawTraces() {
     const body = await get(`/api/signals/traces?channels=${[...signals.traced].join(",")}&seconds=2&max_points=800`);
     if (!P) return;
     const data = [];
-    const layout = { margin: { l: 50, r: 10, t: 10, b: 30 }, showlegend: true, legend: { orientation: "h" },
-      xaxis: { title: { text: "s before now" } }, grid: { rows: body.traces.length, columns: 1, pattern: "independent" } };
+    const layout = baseLayout({ showlegend: true, grid: { rows: body.traces.length, columns: 1, pattern: "independent" } });
+    const colors = ["#2563eb", "#7c3aed", "#ea580c", "#16a34a"];
     body.traces.forEach((t, i) => {
       const axis = i === 0 ? "" : String(i + 1);
-      data.push({ x: t.t_s, y: t.hi, mode: "lines", line: { width: 1 }, name: t.name, xaxis: `x${axis}`, yaxis: `y${axis}`, showlegend: true });
-      data.push({ x: t.t_s, y: t.lo, mode: "lines", line: { width: 1 }, fill: "tonexty", name: `${t.name} min`, xaxis: `x${axis}`, yaxis: `y${axis}`, showlegend: false });
-      layout[`yaxis${axis}`] = { title: { text: t.kind === "neural" ? "µV" : "µV" }, zeroline: false };
+      const color = colors[i % colors.length];
+      // the envelope of each point's samples: max and min, the band between them filled
+      data.push({ x: t.t_s, y: t.hi, mode: "lines", line: { width: 1, color }, name: `${t.name} (${t.kind}, ${t.rate_hz >= 1000 ? `${t.rate_hz / 1000} kHz` : `${t.rate_hz} Hz`})`, xaxis: `x${axis}`, yaxis: `y${axis}`, showlegend: true });
+      data.push({ x: t.t_s, y: t.lo, mode: "lines", line: { width: 1, color }, fill: "tonexty", fillcolor: `${color}55`, name: `${t.name} min`, xaxis: `x${axis}`, yaxis: `y${axis}`, showlegend: false });
+      layout[`yaxis${axis}`] = { title: { text: "µV" }, zeroline: false };
+      layout[`xaxis${axis}`] = { title: { text: i === body.traces.length - 1 ? "s before now" : "" } };
     });
     P.react("signals-traces", data, layout, CONFIG);
   } catch (err) {

@@ -35,13 +35,17 @@ the instant (k + 1)/30 s, the end of its window. Columns: neural rates, then EMG
 (held after the last sample). A trial ``[t0, t1)`` s owns the frames whose instant lies in it.
 The session ends with the shortest of the signals and the kinematics. ``meta`` records the
 raw rates, the feature settings, and the counts of non-finite raw samples and affected frames.
+
+This module holds the format (:data:`RAW_KEYS`) and the conversion, :func:`raw_to_session`;
+reading the arrays is :mod:`~handtune.features.raw_source` (:class:`RawFormatError` is defined
+there) and their memory budget :mod:`~handtune.features.raw_budget` (:func:`plan_raw`), both
+re-exported here. See ``docs/design.md``, "Raw signals", and ``docs/formats.md``, "Raw
+session (``.npz``)".
 """
 
 from __future__ import annotations
 
 import os
-import zipfile
-import zlib
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -53,20 +57,30 @@ from handtune.features.emg import EmgFeatures
 from handtune.features.framing import FRAME_RATE_HZ, FrameSchedule
 from handtune.features.names import feature_kinds, feature_names
 from handtune.features.neural import NeuralFeatures, split_spikes
-from handtune.session import (
-    DEFAULT_MAX_BYTES,
-    DEFAULT_MEMORY_BYTES,
-    MAX_NAME_CHARS,
-    PY_STR_BYTES,
-    MemoryPlan,
-    Session,
-    SessionError,
-    TooLarge,
-    check_zip_members,
-    human_bytes,
-    not_a_zip,
-    parse_meta,
+from handtune.features.raw_budget import EMG_BLOCK_BYTES, plan_raw
+from handtune.features.raw_source import (
+    MAX_WHOLE_MEMBER_BYTES,
+    MappingSource,
+    NpzSource,
+    RawFormatError,
+    Source,
+    matrix_shape,
+    read_integer,
+    read_matrix,
+    read_meta,
+    read_rate,
+    read_strings,
+    read_vector,
+    signal_shape,
 )
+from handtune.session import DEFAULT_MEMORY_BYTES, Session, SessionError
+
+__all__ = [
+    "EMG_BLOCK_BYTES", "MAX_WHOLE_MEMBER_BYTES", "RAW_KEYS", "RawFormatError", "plan_raw",
+    "raw_to_session",
+]
+
+_NpzSource = NpzSource  # its name before raw_source (tests open one directly)
 
 RAW_KEYS = (
     "emg",
@@ -88,11 +102,6 @@ RAW_KEYS = (
 _TIME_EPS = 1e-6  # frames: an instant that is a whole frame up to rounding lands on it
 
 Progress = Callable[[float], Any]
-_READ_ERRORS = (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error)
-
-
-class RawFormatError(SessionError):
-    """A raw session (file or arrays) is malformed; the message names the key and the problem."""
 
 
 def raw_to_session(
@@ -131,8 +140,8 @@ def raw_to_session(
     limits = (memory_bytes, stream_bytes)
     try:
         if isinstance(source, Mapping):
-            return _convert(_MappingSource(source), progress, chunk_s, options, limits)
-        with _NpzSource(Path(source)) as npz:
+            return _convert(MappingSource(source), progress, chunk_s, options, limits)
+        with NpzSource(Path(source)) as npz:
             return _convert(npz, progress, chunk_s, options, limits)
     except SessionError:
         raise
@@ -141,7 +150,7 @@ def raw_to_session(
 
 
 # -- the conversion -------------------------------------------------------------------------
-def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: dict,
+def _convert(src: Source, progress: Progress | None, chunk_s: float, options: dict,
              limits: tuple[int | None, int | None] = (DEFAULT_MEMORY_BYTES, None)) -> Session:
     unknown = sorted(set(src.keys()) - set(RAW_KEYS))
     if unknown:
@@ -155,32 +164,32 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
         if key not in has:
             raise RawFormatError(f"{key}: missing key")
 
-    kin_shape = _declared_matrix(src, "kinematics")
-    kin_rate = _rate(src, "kinematics_rate_hz")
+    kin_shape = matrix_shape(src, "kinematics")
+    kin_rate = read_rate(src, "kinematics_rate_hz")
     n_frames = [int(np.floor(kin_shape[0] / kin_rate * FRAME_RATE_HZ + _TIME_EPS))]
 
     emg_shape = neural_shape = None
     if "emg" in has:
-        emg_shape = _shape2(src, "emg")
-        emg_rate = _rate(src, "emg_rate_hz")
+        emg_shape = signal_shape(src, "emg")
+        emg_rate = read_rate(src, "emg_rate_hz")
         with _about("emg_rate_hz"):
             EmgFeatures(emg_rate, emg_shape[1])  # the filters accept the rate
             n_frames.append(FrameSchedule(emg_rate).frames_within(emg_shape[0]))
     spikes = None
     neural_rate = 30000.0
     if "neural" in has:
-        neural_shape = _shape2(src, "neural")
-        neural_rate = _rate(src, "neural_rate_hz")
+        neural_shape = signal_shape(src, "neural")
+        neural_rate = read_rate(src, "neural_rate_hz")
         with _about("neural_rate_hz"):
             NeuralFeatures(neural_rate, neural_shape[1], **options).process(
                 np.zeros((0, neural_shape[1]))
             )
             n_frames.append(FrameSchedule(neural_rate).frames_within(neural_shape[0]))
     elif "spike_times" in has:
-        n_electrodes = _integer(src, "neural_electrodes")
+        n_electrodes = read_integer(src, "neural_electrodes")
         if "neural_rate_hz" in has:
-            neural_rate = _rate(src, "neural_rate_hz")
-        duration = _rate(src, "duration_s") if "duration_s" in has else kin_shape[0] / kin_rate
+            neural_rate = read_rate(src, "neural_rate_hz")
+        duration = read_rate(src, "duration_s") if "duration_s" in has else kin_shape[0] / kin_rate
         neural_shape = (round(duration * neural_rate), n_electrodes)
         with _about("neural_rate_hz"):
             n_frames.append(FrameSchedule(neural_rate).frames_within(neural_shape[0]))
@@ -192,19 +201,19 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
     n_emg = emg_shape[1] if emg_shape else 0
     rates = {"emg": emg_rate if emg_shape else 0.0, "neural": neural_rate}
     emg_block = plan_raw(src, t, n_emg, n_neural, rates, chunk_s, limits)
-    kinematics = _matrix(src, "kinematics")
-    dof_names = _strings(src, "dof_names")
+    kinematics = read_matrix(src, "kinematics")
+    dof_names = read_strings(src, "dof_names")
     if "spike_times" in has and "neural" not in has:
         try:
             spikes = split_spikes(
-                _vector(src, "spike_times"), _vector(src, "spike_electrodes"), n_neural
+                read_vector(src, "spike_times"), read_vector(src, "spike_electrodes"), n_neural
             )
         except ValueError as exc:
             raise RawFormatError(str(exc)) from None
     names = _channel_names(src, n_neural, n_emg)
     kinds = feature_kinds(n_emg, n_neural)
     features = np.zeros((t, len(kinds)))
-    meta: dict[str, Any] = {"source": "raw", **(_meta(src) if "meta" in has else {})}
+    meta: dict[str, Any] = {"source": "raw", **(read_meta(src) if "meta" in has else {})}
     meta["features"] = {"frame_rate_hz": FRAME_RATE_HZ, "window_s": 0.3}
     work = (neural_shape[0] * n_neural if "neural" in has else 0) + (
         emg_shape[0] * n_emg if emg_shape else 0
@@ -251,7 +260,7 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
         [np.interp(instants, sample_times, kinematics[:, d]) for d in range(kinematics.shape[1])]
     ).reshape(t, kinematics.shape[1])
 
-    bounds_s = _matrix(src, "trial_bounds_s")
+    bounds_s = read_matrix(src, "trial_bounds_s")
     if bounds_s.ndim != 2 or bounds_s.shape[1] != 2:
         raise RawFormatError(f"trial_bounds_s: expected shape (N, 2), got {bounds_s.shape}")
     if np.any(bounds_s[:, 1] <= bounds_s[:, 0]) or np.any(bounds_s < 0):
@@ -263,7 +272,7 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
     bounds = np.ceil(bounds_s * FRAME_RATE_HZ - 1.0 - _TIME_EPS).astype(np.int64)
     bounds = np.clip(bounds, 0, t)
     keep = bounds[:, 1] > bounds[:, 0]
-    movements = _strings(src, "trial_movements") if "trial_movements" in has else None
+    movements = read_strings(src, "trial_movements") if "trial_movements" in has else None
     if movements is not None and len(movements) != len(bounds):
         raise RawFormatError(f"trial_movements: {len(movements)} labels for {len(bounds)} trials")
     if not keep.any():
@@ -293,87 +302,6 @@ def _convert(src: _Source, progress: Progress | None, chunk_s: float, options: d
     )
 
 
-EMG_BLOCK_BYTES = 32 * 1024**2  # one block of rectified EMG features inside EmgFeatures
-_NAME_BYTES = 48  # a feature name's characters ("emg12-emg31") beyond PY_STR_BYTES, U array
-
-
-def plan_raw(src: _Source, t: int, n_emg: int, n_neural: int, rates: dict[str, float],
-             chunk_s: float, limits: tuple[int | None, int | None]) -> int:
-    """Check what converting ``src`` will allocate (docs/formats.md, "Memory budget") from the
-    declared shapes, before anything big is read: the (t, F) float64 features, F names and
-    kinds, the EMG and neural working buffers per chunk, the arrays read whole (kinematics,
-    trial bounds, spikes, strings) with their float64 copies, the resampled cue; and the bytes
-    of raw signal streamed. Raises :class:`~handtune.session.TooLarge`; returns the EMG block
-    size (raw samples per block of :class:`EmgFeatures`, which bounds its working memory and
-    never changes its results)."""
-    memory_bytes, stream_bytes = limits
-    plan = MemoryPlan(memory_bytes)
-    n_pairs = n_emg * (n_emg - 1) // 2
-    f_emg = n_emg + n_pairs
-    f = n_neural + f_emg
-    plan.add("features", t * f * 8,
-             f"the features ({t} frames x {f} columns: {n_neural} neural, {n_emg} EMG and "
-             f"{n_pairs} EMG pairs, float64)")
-    name_chars = MAX_NAME_CHARS if "channel_names" in src.keys() else _NAME_BYTES  # noqa: SIM118
-    plan.add("channel_names", f * (PY_STR_BYTES + 8 + 4 * min(name_chars, 2 * MAX_NAME_CHARS)),
-             f"{f} feature names and kinds")
-    streamed = 0
-    block = 2048
-    for key, columns in (("emg", n_emg), ("neural", n_neural if "neural" in src.keys() else 0)):  # noqa: SIM118
-        if not columns:
-            continue
-        rows = max(1, int(chunk_s * rates[key]))
-        n_rows = src.shape(key)[0]
-        itemsize = src.dtype(key).itemsize
-        streamed += n_rows * columns * itemsize
-        if src.fortran(key) and columns > 1:
-            plan.add(key, n_rows * columns * itemsize, f"the Fortran-ordered {key} read whole")
-        per_frame = int(np.ceil(rates[key] / FRAME_RATE_HZ)) + 1
-        frames = rows // max(per_frame - 1, 1) + 2
-        if key == "emg":
-            block = int(min(2048, max(1, EMG_BLOCK_BYTES // (8 * f_emg))))
-            work = (8 * f_emg * (min(block, rows) + per_frame + 5 * frames + 20)
-                    + 8 * rows * columns * 4)
-            plan.add(key, work, f"the EMG working buffers ({f_emg} features per raw sample)")
-        else:
-            plan.add(key, 8 * rows * columns * 6 + 8 * frames * columns * 4,
-                     "the neural working buffers")
-    if "spike_times" in src.keys() and "neural" not in src.keys():  # noqa: SIM118
-        spikes = int(np.prod(src.shape("spike_times"), dtype=np.int64))
-        plan.add("spike_times", spikes * 72 + n_neural * 160,
-                 f"{spikes} spikes split over {n_neural} electrodes")
-        plan.add("neural_electrodes", 3 * 8 * (t + 1) * n_neural,
-                 f"spike counts and rates ({t} frames x {n_neural} electrodes)")
-    for key in ("kinematics", "trial_bounds_s", "dof_names", "trial_movements",
-                "channel_names", "meta", "spike_times", "spike_electrodes"):
-        if key not in src.keys():  # noqa: SIM118
-            continue
-        shape, dtype = src.shape(key), src.dtype(key)
-        n = int(np.prod(shape, dtype=np.int64))
-        if not src.resident(key):
-            plan.add(key, n * dtype.itemsize, f"{key} read whole ({shape}, {dtype})")
-        if dtype.kind == "U":
-            chars = dtype.itemsize // 4
-            limit = 1024**2 if key == "meta" else MAX_NAME_CHARS
-            if chars > limit:
-                raise RawFormatError(f"{key}: strings of up to {chars} characters declared, "
-                                     f"more than the {limit} allowed")
-            plan.add(key, n * (PY_STR_BYTES + chars) * (16 if key == "meta" else 1),
-                     f"{key} as Python strings")
-        elif dtype.kind in "fiub":
-            plan.add(key, n * 9, f"{key} as float64 and its checks")
-    if "kinematics" in src.keys():  # noqa: SIM118
-        d = src.shape("kinematics")[1] if len(src.shape("kinematics")) == 2 else 1
-        plan.add("kinematics", 3 * 8 * t * d, f"the cue resampled to {t} frames")
-    plan.check()
-    if stream_bytes is not None and streamed > stream_bytes:
-        key = "neural" if "neural" in src.keys() else "emg"  # noqa: SIM118
-        raise TooLarge(f"{key}: the raw signals declare {human_bytes(streamed)} ({streamed} "
-                       f"bytes), more than the {human_bytes(stream_bytes)} of raw signal an "
-                       "upload may stream through the filters (docs/formats.md, \"Memory "
-                       "budget\")")
-    return block
-
 
 @contextmanager
 def _about(key: str) -> Iterator[None]:
@@ -386,7 +314,7 @@ def _about(key: str) -> Iterator[None]:
 
 def _fill(
     out: np.ndarray,
-    src: _Source,
+    src: Source,
     key: str,
     rate: float,
     chunk_s: float,
@@ -409,10 +337,10 @@ def _fill(
             break
 
 
-def _channel_names(src: _Source, n_neural: int, n_emg: int) -> list[str]:
+def _channel_names(src: Source, n_neural: int, n_emg: int) -> list[str]:
     neural_names = emg_names = None
-    if "channel_names" in src.keys():  # noqa: SIM118 (a _Source, not a dict)
-        names = _strings(src, "channel_names")
+    if "channel_names" in src.keys():  # noqa: SIM118 (a Source, not a dict)
+        names = read_strings(src, "channel_names")
         if len(names) != n_neural + n_emg:
             raise RawFormatError(
                 f"channel_names: {len(names)} names for {n_neural} neural electrodes "
@@ -420,235 +348,3 @@ def _channel_names(src: _Source, n_neural: int, n_emg: int) -> list[str]:
             )
         neural_names, emg_names = names[:n_neural], names[n_neural:]
     return feature_names(n_emg, n_neural, emg_names=emg_names, neural_names=neural_names)
-
-
-# -- reading values -------------------------------------------------------------------------
-def _shape2(src: _Source, key: str) -> tuple[int, int]:
-    shape, dtype = src.shape(key), src.dtype(key)
-    if len(shape) != 2 or shape[1] < 1:
-        raise RawFormatError(f"{key}: expected shape (n_samples, channels), got {shape}")
-    if dtype.kind not in "fiu":
-        raise RawFormatError(f"{key}: expected a numeric array, got dtype {dtype}")
-    return int(shape[0]), int(shape[1])
-
-
-def _declared_matrix(src: _Source, key: str) -> tuple[int, int]:
-    """A 2-D numeric member's declared shape (its header), checked before it is read."""
-    shape, dtype = src.shape(key), src.dtype(key)
-    if len(shape) != 2:
-        raise RawFormatError(f"{key}: expected a 2-D array, got shape {tuple(shape)}")
-    if dtype.kind not in "fiu":
-        raise RawFormatError(f"{key}: expected a numeric array, got dtype {dtype}")
-    return int(shape[0]), int(shape[1])
-
-
-def _matrix(src: _Source, key: str) -> np.ndarray:
-    value = src.get(key)
-    if value.ndim != 2:
-        raise RawFormatError(f"{key}: expected a 2-D array, got shape {value.shape}")
-    if value.dtype.kind not in "fiu":
-        raise RawFormatError(f"{key}: expected a numeric array, got dtype {value.dtype}")
-    value = value.astype(np.float64)
-    if not np.isfinite(value).all():
-        raise RawFormatError(f"{key}: contains non-finite values")
-    return value
-
-
-def _vector(src: _Source, key: str) -> np.ndarray:
-    value = src.get(key)
-    if value.ndim != 1:
-        raise RawFormatError(f"{key}: expected a 1-D array, got shape {value.shape}")
-    if value.size and value.dtype.kind not in "fiu":
-        raise RawFormatError(f"{key}: expected numbers, got dtype {value.dtype}")
-    return value
-
-
-def _scalar(src: _Source, key: str) -> float:
-    if int(np.prod(src.shape(key), dtype=np.int64)) != 1:  # never read a big "scalar"
-        raise RawFormatError(f"{key}: expected a number, got {src.dtype(key)} of shape "
-                             f"{tuple(src.shape(key))}")
-    value = src.get(key)
-    if value.shape != () or value.dtype.kind not in "fiu":
-        raise RawFormatError(f"{key}: expected a number, got {value.dtype} of shape {value.shape}")
-    return float(value)
-
-
-def _rate(src: _Source, key: str) -> float:
-    if key not in src.keys():  # noqa: SIM118
-        raise RawFormatError(f"{key}: missing key")
-    rate = _scalar(src, key)
-    if not np.isfinite(rate) or rate <= 0:
-        raise RawFormatError(f"{key}: expected a positive finite number, got {rate}")
-    return rate
-
-
-def _integer(src: _Source, key: str) -> int:
-    if key not in src.keys():  # noqa: SIM118
-        raise RawFormatError(f"{key}: missing key")
-    value = _scalar(src, key)
-    if value != int(value) or value < 1:
-        raise RawFormatError(f"{key}: expected a positive integer, got {value}")
-    return int(value)
-
-
-def _strings(src: _Source, key: str) -> tuple[str, ...]:
-    value = src.get(key)
-    if value.ndim != 1 or (value.size and value.dtype.kind != "U"):
-        raise RawFormatError(
-            f"{key}: expected a 1-D array of strings, got {value.dtype} {value.shape}"
-        )
-    return tuple(str(s) for s in value)
-
-
-def _meta(src: _Source) -> dict[str, Any]:
-    value = src.get("meta")
-    if value.shape != () or value.dtype.kind != "U":
-        raise RawFormatError("meta: expected a scalar JSON string")
-    meta = parse_meta(str(value), RawFormatError)
-    if not isinstance(meta, dict):
-        raise RawFormatError("meta: expected a JSON object")
-    return meta
-
-
-# -- sources --------------------------------------------------------------------------------
-class _Source:
-    def keys(self) -> list[str]:
-        raise NotImplementedError
-
-    def shape(self, key: str) -> tuple[int, ...]:
-        raise NotImplementedError
-
-    def dtype(self, key: str) -> np.dtype:
-        raise NotImplementedError
-
-    def get(self, key: str) -> np.ndarray:
-        raise NotImplementedError
-
-    def chunks(self, key: str, rows: int) -> Iterator[np.ndarray]:
-        raise NotImplementedError
-
-    def fortran(self, key: str) -> bool:
-        """Whether the member must be read whole to be streamed (column-major in a file)."""
-        return False
-
-    def resident(self, key: str) -> bool:
-        """Whether the value is in memory already (reading it allocates nothing)."""
-        return False
-
-
-class _MappingSource(_Source):
-    def __init__(self, mapping: Mapping[str, Any]) -> None:
-        self._mapping = mapping
-
-    def keys(self) -> list[str]:
-        return list(self._mapping.keys())
-
-    def shape(self, key: str) -> tuple[int, ...]:
-        value = self._mapping[key]
-        return tuple(value.shape) if hasattr(value, "shape") else np.shape(value)
-
-    def dtype(self, key: str) -> np.dtype:
-        value = self._mapping[key]
-        return np.dtype(value.dtype) if hasattr(value, "dtype") else np.asarray(value).dtype
-
-    def resident(self, key: str) -> bool:
-        return isinstance(self._mapping[key], np.ndarray)
-
-    def get(self, key: str) -> np.ndarray:
-        value = np.asarray(self._mapping[key])
-        if value.dtype.hasobject:
-            raise RawFormatError(f"{key}: object arrays are not allowed")
-        return value
-
-    def chunks(self, key: str, rows: int) -> Iterator[np.ndarray]:
-        value = self._mapping[key]
-        n = self.shape(key)[0]
-        for start in range(0, n, rows):
-            yield np.asarray(value[start : start + rows])
-
-
-MAX_WHOLE_MEMBER_BYTES = DEFAULT_MAX_BYTES // 2  # a member read into memory at once
-
-
-class _NpzSource(_Source):
-    """A raw ``.npz`` read member by member; 2-D C-ordered members stream row blocks."""
-
-    def __init__(self, path: Path) -> None:
-        if path.is_file():
-            check_zip_members(path, RawFormatError)
-        try:
-            self._zip = zipfile.ZipFile(path)
-        except FileNotFoundError:
-            raise RawFormatError(f"{path.name}: no such file") from None
-        except (zipfile.BadZipFile, OSError) as exc:
-            raise RawFormatError(f"{path.name}: {not_a_zip(path, exc)}") from None
-        self._headers: dict[str, tuple[tuple[int, ...], bool, np.dtype]] = {}
-        for info in self._zip.infolist():
-            if not info.filename.endswith(".npy"):
-                raise RawFormatError(f"{info.filename}: unexpected member (only .npy arrays)")
-            key = info.filename[:-4]
-            with self._zip.open(info) as f:
-                self._headers[key] = _read_header(key, f)
-
-    def __enter__(self) -> _NpzSource:  # noqa: PYI034
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._zip.close()
-
-    def keys(self) -> list[str]:
-        return list(self._headers)
-
-    def shape(self, key: str) -> tuple[int, ...]:
-        return self._headers[key][0]
-
-    def dtype(self, key: str) -> np.dtype:
-        return self._headers[key][2]
-
-    def fortran(self, key: str) -> bool:
-        return self._headers[key][1]
-
-    def get(self, key: str) -> np.ndarray:
-        shape, _, dtype = self._headers[key]
-        declared = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-        if declared > MAX_WHOLE_MEMBER_BYTES:  # streamed members never come here in C order
-            raise RawFormatError(
-                f"{key}: declares {declared} bytes, more than the {MAX_WHOLE_MEMBER_BYTES} read "
-                "whole (write signals in C order so they stream)"
-            )
-        with self._zip.open(key + ".npy") as f:
-            try:
-                return np.lib.format.read_array(f, allow_pickle=False)
-            except _READ_ERRORS as exc:
-                raise RawFormatError(f"{key}: unreadable array: {exc}") from None
-
-    def chunks(self, key: str, rows: int) -> Iterator[np.ndarray]:
-        shape, fortran, dtype = self._headers[key]
-        if fortran and len(shape) > 1 and shape[1] > 1:
-            whole = self.get(key)  # column-major: rows are not contiguous in the file
-            for start in range(0, shape[0], rows):
-                yield whole[start : start + rows]
-            return
-        row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
-        with self._zip.open(key + ".npy") as f:
-            _read_header(key, f)
-            for start in range(0, shape[0], rows):
-                n = min(rows, shape[0] - start)
-                data = f.read(n * row_bytes)
-                if len(data) != n * row_bytes:
-                    raise RawFormatError(f"{key}: file ends early (truncated array)")
-                yield np.frombuffer(data, dtype=dtype).reshape((n, *shape[1:]))
-
-
-def _read_header(key: str, f: Any) -> tuple[tuple[int, ...], bool, np.dtype]:
-    try:
-        version = np.lib.format.read_magic(f)
-        if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
-        else:
-            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
-    except _READ_ERRORS as exc:
-        raise RawFormatError(f"{key}: unreadable array header: {exc}") from None
-    if dtype.hasobject:
-        raise RawFormatError(f"{key}: pickled object arrays are not allowed")
-    return tuple(int(s) for s in shape), bool(fortran), dtype

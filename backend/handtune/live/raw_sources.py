@@ -223,7 +223,8 @@ class _Inlet:
         self.skipped = 0
         self.samples = 0  # delivered, fills included
         self.lost = 0  # filled with NaN
-        self.waiting: list[np.ndarray] = []  # before every stream has started
+        self.waiting: list[tuple[float, np.ndarray]] = []  # before every stream has started
+        self.chunk_ts = 0.0  # the timestamp of the last chunk's first sample
 
     def pull(self, timeout: float) -> np.ndarray:
         kwargs: dict[str, Any] = {"timeout": timeout, "max_samples": self.max_samples,
@@ -235,6 +236,7 @@ class _Inlet:
             return np.zeros((0, self.stream.n_channels), self.dtype)
         data = np.asarray(data, dtype=self.dtype)
         ts = np.asarray(ts, dtype=np.float64)
+        self.chunk_ts = float(ts[0])
         if self.first_ts is None:
             self.first_ts = float(ts[0])
         else:
@@ -329,12 +331,18 @@ class LslRawStreams:
         if not self._started:
             for inlet in self._inlets:
                 if len(out[inlet.stream.kind]):
-                    inlet.waiting.append(out[inlet.stream.kind])
+                    inlet.waiting.append((inlet.chunk_ts, out[inlet.stream.kind]))
+                    # a stream that never starts must not grow the other's wait for ever
+                    keep = int(BUFFER_S * inlet.stream.rate_hz)
+                    while sum(len(w) for _, w in inlet.waiting[1:]) > keep:
+                        inlet.skipped += len(inlet.waiting.pop(0)[1])
+                        inlet.first_ts = inlet.waiting[0][0]
             if any(i.first_ts is None for i in self._inlets):
                 return {i.stream.kind: np.zeros((0, i.stream.n_channels), i.dtype)
                         for i in self._inlets}
             self._align()
-            out = {i.stream.kind: np.concatenate(i.waiting) for i in self._inlets}
+            out = {i.stream.kind: np.concatenate([w for _, w in i.waiting])
+                   for i in self._inlets}
             for inlet in self._inlets:
                 inlet.waiting = []
             self._started = True

@@ -50,7 +50,7 @@ class Behaviour:
     """Parameters of a participant in the closed-loop task (times in s, rates per s)."""
 
     reaction_s: float | None = None  # perception delay; None: the participant's lag_samples
-    decision_s: tuple[float, float] = (0.0, 0.0)  # extra time to start a new movement: mean, sd
+    decision_s: tuple[float, float] = (0.2, 0.15)  # extra time to start a movement: mean, sd
     ramp_s: float = 0.5  # planned movement time toward a new target
     lead_s: float = 0.3  # lead on the planned ramp (inverse of the hand's lag)
     correction: float = 0.0  # proportional correction on the seen error (per unit gain)
@@ -60,10 +60,11 @@ class Behaviour:
     attend: float = 0.5  # weight of the corrections on DOFs the target does not move
     push: float = 3.0  # correction rate multiplier while the hand does not move at all
     still: float = 0.02  # |seen command| below which the hand "does not move"
-    learn: float = 0.3  # trial-by-trial learning rate of the gain model
-    generalise: float = 0.5  # share of that learning applied to the other directions
+    learn: float = 0.6  # trial-by-trial learning rate of the gain model (that direction)
+    generalise: float = 0.2  # share of that learning applied to the other directions
     settle_s: float = 1.0  # the learning uses the hold from ramp_s + settle_s on
     gain_range: tuple[float, float] = (0.3, 3.0)  # believed gains are kept in this range
+    step: float = 0.2  # a seen target change above this (any DOF) is a new movement
     effort_limit: float = 1.5  # |intent| is clipped here (an extra effort saturates)
     integral_limit: float = 1.0  # |integral correction| is clipped here
     drift_sd: float = 0.05  # slow drift of effort during a hold (multiplicative sd)
@@ -72,8 +73,8 @@ class Behaviour:
     motor_tau_s: float = 0.1
     tremor_sd: float = 0.01  # physiological tremor (multiplicative amplitude)
     tremor_hz: tuple[float, float] = (8.0, 12.0)  # its frequency, per participant
-    spill_sd: float = 0.1  # per-trial co-activation of the DOFs not moved, per unit effort
-    wobble: float = 0.2  # share of the preset's slow feature wobble that remains online
+    spill_sd: float = 0.45  # per-trial co-activation of the DOFs not moved, per unit effort
+    wobble: float = 0.0  # share of the preset's slow feature wobble that remains online
     involuntary: float = 1.0  # share of the preset's slow involuntary activity online
 
     @classmethod
@@ -83,7 +84,8 @@ class Behaviour:
         e reset when the target changes; no plan, learning, dead band or noise."""
         return cls(
             reaction_s=reaction_s, ramp_s=0.0, lead_s=0.0, correction=correction,
-            integral=integral, gate_s=0.0, band=0.0, attend=1.0, push=1.0, learn=0.0,
+            integral=integral, decision_s=(0.0, 0.0), gate_s=0.0, band=0.0, attend=1.0,
+            push=1.0, learn=0.0,
             drift_sd=0.0, motor_sd=0.0, tremor_sd=0.0, spill_sd=0.0, wobble=1.0,
             involuntary=1.0,
         )
@@ -110,91 +112,109 @@ class Controller:
         reaction: perception delay in ticks.
         rate_hz: tick rate.
         rng: the behaviour's random stream.
+
+    Attributes (read-only views for tests and plots): ``gain`` (n, 2) the believed gain per
+    DOF and direction [pos, neg]; ``target`` (n,) the target pursued (as seen); ``effort``
+    (n,) the planned and corrected effort, before noise and co-activation; ``intent`` (n,)
+    the last intent returned.
     """
 
     def __init__(self, behaviour: Behaviour, n: int, reaction: int, rate_hz: float,
                  rng: np.random.Generator):
         b = self.behaviour = behaviour
         self.n, self.reaction, self.dt = int(n), int(reaction), 1.0 / float(rate_hz)
+        if self.reaction < 0:
+            raise ValueError(f"reaction: expected >= 0 ticks, got {reaction}")
         self._rng = rng
         # What was seen, a ring of reaction + 1 ticks: [target, command].
         self._ring = np.zeros((self.reaction + 1, 2, self.n))
         self._slot = 0
-        self.gain = np.ones((self.n, 2))  # believed gain per DOF and direction [pos, neg]
-        self.target = np.zeros(self.n)  # the target being pursued (as seen)
-        self.effort = np.zeros(self.n)  # planned + corrected effort, noise-free
+        self.gain = np.ones((self.n, 2))
+        self.target = np.zeros(self.n)
+        self._target_key = self.target.tobytes()
+        self.effort = np.zeros(self.n)
+        self.intent = np.zeros(self.n)
         self._start = np.zeros(self.n)
         self._goal = np.zeros(self.n)
         self._integral = np.zeros(self.n)
         self._spill = np.zeros(self.n)
-        self._tau = 1e9  # time since the seen target changed
+        self._spill_unit = np.zeros(self.n)
+        self._inverse = (np.ones(self.n), np.ones(self.n))  # per error sign [>= 0, < 0]
+        self._rate = (np.zeros(self.n), np.zeros(self.n))
+        self._moved = np.zeros(self.n, dtype=bool)
+        self._tau = 1e9  # time since the seen target changed (negative: still deciding)
+        self._correcting = b.ramp_s + b.gate_s  # the integral correction starts here
+        self._pushing = self._correcting + self.reaction * self.dt  # ... and the push here
+        self._settled = b.ramp_s + b.settle_s  # the learning sums start here
         self._sum_effort = np.zeros(self.n)
         self._sum_command = np.zeros(self.n)
         self._n_sum = 0
-        self._drift = np.zeros(self.n)
-        self._motor = np.zeros(self.n)
-        self._rho_drift = float(np.exp(-self.dt / b.drift_tau_s))
-        self._rho_motor = float(np.exp(-self.dt / b.motor_tau_s))
-        self._kick_drift = float(np.sqrt(1.0 - self._rho_drift**2)) * b.drift_sd
-        self._kick_motor = float(np.sqrt(1.0 - self._rho_motor**2)) * b.motor_sd
+        # Effort noise: [drift, motor] AR(1) states, kicks drawn in blocks already scaled.
+        rho = np.exp(-self.dt / np.array([b.drift_tau_s, b.motor_tau_s]))
+        self._rho = rho[:, None]
+        self._kick = (np.sqrt(1.0 - rho**2) * [b.drift_sd, b.motor_sd])[:, None]
         self._noisy = b.drift_sd > 0 or b.motor_sd > 0 or b.tremor_sd > 0
-        if b.drift_sd > 0:
-            self._drift = rng.standard_normal(self.n) * b.drift_sd  # stationary start
-        self._tremor_w = 2 * np.pi * rng.uniform(*b.tremor_hz) * self.dt
-        self._tremor_phase = rng.uniform(0.0, 2 * np.pi, self.n)
+        self._ar = np.zeros((2, self.n))
+        self._ar[0] = rng.standard_normal(self.n) * b.drift_sd  # the drift starts stationary
         self._kicks = np.zeros((0, 2, self.n))
         self._k = 0
-        self._t = 0
+        w = 2 * np.pi * rng.uniform(*b.tremor_hz) * self.dt
+        self._tremor = b.tremor_sd * np.exp(1j * rng.uniform(0.0, 2 * np.pi, self.n))
+        self._turn = np.exp(1j * w)
 
     # -- what the participant does each tick ---------------------------------------------------
     def step(self, target: np.ndarray, command: np.ndarray) -> np.ndarray:
         """(n,) target shown and command the hand shows now -> (n,) intent now."""
         b, dt = self.behaviour, self.dt
         ring = self._ring
-        ring[self._slot, 0], ring[self._slot, 1] = target, command
+        ring[self._slot, 0] = target
+        ring[self._slot, 1] = command
         self._slot = (self._slot + 1) % len(ring)
         seen_target, seen = ring[self._slot]  # the oldest entry: seen `reaction` ticks late
-        if not np.array_equal(seen_target, self.target):
-            self._new_target(seen_target.copy())
-        self._tau += dt
-        if self._tau < 0:
-            plan = self._start
-        elif b.ramp_s > 0:
-            s, ds = _min_jerk(self._tau / b.ramp_s)
-            plan = self._start + (self._goal - self._start) * (s + b.lead_s / b.ramp_s * ds)
-        else:
+        if seen_target.tobytes() != self._target_key:
+            if np.max(np.abs(seen_target - self.target)) > b.step:
+                self._new_target(seen_target.copy())
+            else:  # a moving cue (a ramp, a mimicked hand): tracked, not re-planned
+                self._track(seen_target.copy())
+        tau = self._tau = self._tau + dt
+        if tau >= b.ramp_s:
             plan = self._goal
+        elif tau < 0.0:
+            plan = self._start
+        else:
+            s, ds = _min_jerk(tau / b.ramp_s)
+            plan = self._start + (self._goal - self._start) * (s + b.lead_s / b.ramp_s * ds)
         error = self.target - seen
         if b.band > 0:
-            error = np.sign(error) * np.maximum(np.abs(error) - b.band, 0.0)
-        moved = self.target != 0
-        gain = self._believed(np.where(moved, self.target, error))
-        if self._tau >= b.ramp_s + b.gate_s and b.integral > 0:
-            rate = b.integral * dt / gain
-            if b.attend != 1.0:
-                rate = rate * np.where(moved, 1.0, b.attend)
-            if b.push != 1.0 and self._tau >= b.ramp_s + b.gate_s + self.reaction * dt:
-                rate = rate * np.where(moved & (np.abs(seen) < b.still), b.push, 1.0)
-            np.clip(self._integral + rate * error, -b.integral_limit, b.integral_limit,
-                    out=self._integral)
+            error -= np.minimum(np.maximum(error, -b.band), b.band)
+        if tau >= self._correcting and b.integral > 0:
+            rate = np.where(error >= 0.0, self._rate[0], self._rate[1])
+            if b.push != 1.0 and tau >= self._pushing:
+                rate = np.where(self._moved & (np.abs(seen) < b.still), b.push * rate, rate)
+            integral = self._integral + rate * error
+            self._integral = np.minimum(np.maximum(integral, -b.integral_limit),
+                                        b.integral_limit)
         effort = plan + self._integral
         if b.correction:
-            effort = effort + b.correction * error / gain
+            effort = effort + b.correction * self._per_gain(error) * error
         self.effort = effort
-        if self._tau >= b.ramp_s + b.settle_s:
+        if tau >= self._settled:
             self._sum_effort += effort
             self._sum_command += seen
             self._n_sum += 1
-        intent = effort
-        if self._noisy:
-            intent = effort * (1.0 + self._noise())
+        intent = effort * (1.0 + self._noise()) if self._noisy else effort
         if b.spill_sd:
             intent = intent + self._spill
-        return np.clip(intent, -b.effort_limit, b.effort_limit)
+        self.intent = np.minimum(np.maximum(intent, -b.effort_limit), b.effort_limit)
+        return self.intent
 
     # -- internals ------------------------------------------------------------------------------
     def _believed(self, direction: np.ndarray) -> np.ndarray:
         return np.where(direction >= 0, self.gain[:, 0], self.gain[:, 1])
+
+    def _per_gain(self, error: np.ndarray) -> np.ndarray:
+        """Attention / the believed gain of the direction each DOF is driven in."""
+        return np.where(error >= 0.0, self._inverse[0], self._inverse[1])
 
     def _new_target(self, target: np.ndarray) -> None:
         b = self.behaviour
@@ -205,14 +225,35 @@ class Controller:
         self._n_sum = 0
         self._start = self.effort.copy()  # from the effort exerted now, correction included
         self._integral = np.zeros(self.n)
-        self._goal = target / self._believed(target)
         mean, sd = b.decision_s
         self._tau = -max(mean + sd * self._rng.standard_normal(), 0.0) if (mean or sd) else 0.0
-        self.target = target
         if b.spill_sd:
-            size = float(np.max(np.abs(self._goal)))
-            self._spill = np.where(target == 0, self._rng.normal(0.0, b.spill_sd, self.n), 0.0)
-            self._spill *= size
+            self._spill_unit = self._rng.normal(0.0, b.spill_sd, self.n)
+        self._aim(target)
+
+    def _track(self, target: np.ndarray) -> None:
+        """A small change of the seen target: the goal follows it (same movement)."""
+        sd = self.behaviour.spill_sd
+        if sd and not self._moved.any():  # a movement that starts from rest
+            self._spill_unit = self._rng.normal(0.0, sd, self.n)
+        self._aim(target)
+
+    def _aim(self, target: np.ndarray) -> None:
+        b = self.behaviour
+        self._goal = target / self._believed(target)
+        self.target, self._target_key = target, target.tobytes()
+        # Correction rates per error sign: a target's DOFs in the target's direction (a
+        # gentler correction where the hand is believed more sensitive), the others in the
+        # direction the error asks for, weighted by the attention they get.
+        self._moved = moved = target != 0
+        weight = np.where(moved, 1.0, b.attend)
+        pos = np.where(moved, self._believed(target), self.gain[:, 0])
+        neg = np.where(moved, self._believed(target), self.gain[:, 1])
+        self._inverse = (weight / pos, weight / neg)
+        self._rate = (b.integral * self.dt * self._inverse[0],
+                      b.integral * self.dt * self._inverse[1])
+        if b.spill_sd:  # co-activation of the DOFs not moved, in proportion to the effort
+            self._spill = np.where(moved, 0.0, self._spill_unit) * np.max(np.abs(self._goal))
 
     def _learn(self, effort: np.ndarray, command: np.ndarray) -> None:
         """Trial-by-trial update of the gain model from the hold just ended."""
@@ -229,19 +270,14 @@ class Controller:
         np.clip(self.gain, *b.gain_range, out=self.gain)
 
     def _noise(self) -> np.ndarray:
-        b = self.behaviour
+        """This tick's multiplicative effort noise: drift + motor noise + tremor."""
         if self._k >= len(self._kicks):
-            self._kicks = self._rng.standard_normal((_NOISE_BLOCK, 2, self.n))
+            self._kicks = self._rng.standard_normal((_NOISE_BLOCK, 2, self.n)) * self._kick
             self._k = 0
-        kick = self._kicks[self._k]
+        ar = self._ar = self._rho * self._ar + self._kicks[self._k]
         self._k += 1
-        self._drift = self._rho_drift * self._drift + self._kick_drift * kick[0]
-        self._motor = self._rho_motor * self._motor + self._kick_motor * kick[1]
-        self._t += 1
-        out = self._drift + self._motor
-        if b.tremor_sd:
-            out = out + b.tremor_sd * np.sin(self._tremor_w * self._t + self._tremor_phase)
-        return out
+        self._tremor = self._tremor * self._turn
+        return ar[0] + ar[1] + self._tremor.imag
 
 
 # The calibrated participants of each preset (docs/simulator.md, "Calibration").

@@ -23,16 +23,17 @@ forged without the key. The database never holds the key.
 decoder matches its latest seal, that nothing sealed has gone without a ``deleted`` seal, and
 the audit table's own SHA-256 chain. Problems an admin acknowledged stay acknowledged; new
 ones make the store *locked*: parameter changes are refused (423) until acknowledged.
+
+This module holds :class:`Seals` (the table, writing seals, acknowledging) and re-exports the
+rest, one concept each: the key file (:mod:`.seal_key`), what a seal covers and its MAC
+(:mod:`.seal_digests`) and the verification (:mod:`.seal_check`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import hmac
-import json
 import logging
 import os
-import secrets
 import sqlite3
 from collections.abc import Mapping
 from pathlib import Path
@@ -40,16 +41,27 @@ from typing import Any
 
 from ..errors import Refused
 from .db import Database, dumps, utc_now
+from .seal_check import check_seals
+from .seal_digests import (
+    AUDIT_FIELDS,
+    GENESIS,
+    audit_digest,
+    canonical,
+    decoder_digest,
+    seal_mac,
+    sha256,
+    version_digest,
+)
+from .seal_key import KEY_ENV, KEY_FILE, default_key_file, key_id, make_key, read_key
+
+__all__ = [
+    "AUDIT_FIELDS", "GENESIS", "KEY_ENV", "KEY_FILE", "KINDS", "SCHEMA", "Seals", "audit_digest",
+    "canonical", "decoder_digest", "default_key_file", "key_id", "sha256", "version_digest",
+]
 
 log = logging.getLogger(__name__)
 
-GENESIS = "0" * 64
-KEY_FILE = "audit.key"
-KEY_ENV = "HANDTUNE_AUDIT_KEY_FILE"
 KINDS = ("key", "migration", "audit", "version", "decoder", "deleted", "acknowledge")
-# The audit row fields a seal covers (a column added later is not covered, never breaks it).
-AUDIT_FIELDS = ("id", "time", "actor", "source", "decoder", "version", "path", "old", "new",
-                "reason", "user", "note", "kind", "prev_hash", "hash")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS seals (
@@ -70,83 +82,6 @@ BEGIN SELECT RAISE(ABORT, 'seals are append-only'); END;
 """
 
 
-def canonical(value: Any) -> str:
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def sha256(value: Any) -> str:
-    data = value if isinstance(value, bytes) else canonical(value).encode()
-    return hashlib.sha256(data).hexdigest()
-
-
-def _get(row: Mapping[str, Any], name: str) -> Any:
-    try:
-        return row[name]
-    except (KeyError, IndexError):
-        return None
-
-
-def audit_digest(row: Mapping[str, Any]) -> str:
-    return sha256([_get(row, name) for name in AUDIT_FIELDS])
-
-
-def version_digest(row: Mapping[str, Any]) -> str:
-    return sha256([row["decoder_id"], row["version"], row["created"], row["actor"],
-                   row["source"], row["reason"], row["dofs"]])
-
-
-def decoder_digest(row: Mapping[str, Any], file_bytes: bytes | None) -> str:
-    return sha256([row["id"], row["session_id"], row["created"], row["file"], row["info"],
-                   None if file_bytes is None else sha256(file_bytes)])
-
-
-def default_key_file(data_dir: str | os.PathLike[str]) -> Path:
-    """``$HANDTUNE_AUDIT_KEY_FILE``, else ``<data dir>/audit.key``."""
-    override = os.environ.get(KEY_ENV)
-    return Path(override) if override else Path(data_dir) / KEY_FILE
-
-
-def key_id(key: bytes) -> str:
-    """A short public name of a key (not the key): the first 16 hex of sha256("id" + key)."""
-    return hashlib.sha256(b"handtune-audit-key-id:" + key).hexdigest()[:16]
-
-
-def _read_key(path: Path) -> bytes | None:
-    try:
-        text = path.read_text().strip()
-    except FileNotFoundError:
-        return None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise RuntimeError(f"{path}: not an audit key (64 hex digits)") from None
-    if len(key) < 16:
-        raise RuntimeError(f"{path}: an audit key of {len(key)} bytes is too short")
-    if os.name == "posix" and path.stat().st_mode & 0o077:
-        log.warning("%s: the audit key is readable by others (chmod 600 it)", path)
-    return key
-
-
-def _make_key(path: Path) -> bytes:
-    """A new 32-byte key in ``path`` (mode 0600); never replaces one another process made."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(secrets.token_hex(32) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    try:
-        os.link(tmp, path)
-    except FileExistsError:
-        pass
-    finally:
-        tmp.unlink(missing_ok=True)
-    key = _read_key(path)
-    assert key is not None
-    return key
-
-
 class Seals:
     """The ``seals`` table of one database and the key that signs it.
 
@@ -162,11 +97,11 @@ class Seals:
         self.state: dict[str, Any] | None = None  # the last check (Store sets it at start)
         with db.read() as c:
             c.executescript(SCHEMA)
-        self._key = _read_key(self.key_file)
+        self._key = read_key(self.key_file)
         with db.write() as c:
             if c.execute("SELECT 1 FROM seals LIMIT 1").fetchone() is None:
                 if self._key is None:
-                    self._key = _make_key(self.key_file)
+                    self._key = make_key(self.key_file)
                 self._begin(c)
 
     @property
@@ -210,8 +145,7 @@ class Seals:
 
     def _mac(self, prev: str, seq: int, time: str, kind: str, ref: str, digest: str,
              detail: str, key: bytes | None = None) -> str:
-        message = canonical([prev, seq, time, kind, ref, digest, detail]).encode()
-        return hmac.new(key or self._key or b"", message, hashlib.sha256).hexdigest()
+        return seal_mac(key or self._key, prev, seq, time, kind, ref, digest, detail)
 
     def _begin(self, c: sqlite3.Connection) -> None:
         """The first seals of a store (inside ``c``): see the class docstring."""
@@ -266,7 +200,8 @@ class Seals:
 
     # -- checking ---------------------------------------------------------------------------
     def check(self) -> dict[str, Any]:
-        """Verify everything (see the module docstring); the report:
+        """Verify everything (see the module docstring; :func:`~.seal_check.check_seals`); the
+        report:
 
         ``{"ok", "state": "ok" | "locked", "checked", "seals", "audit_rows", "versions",
         "decoders", "head": {"seq", "time", "mac"}, "key": {"file", "id"}, "problems":
@@ -274,138 +209,7 @@ class Seals:
         "first_bad"}}``; ``problems`` are the unacknowledged ones, ``first_bad`` the first
         audit row among them.
         """
-        from .audit import verify_chain
-
-        with self.db.read() as c:
-            seals = c.execute("SELECT * FROM seals ORDER BY seq").fetchall()
-            rows = c.execute("SELECT * FROM audit ORDER BY id").fetchall()
-            versions = c.execute("SELECT * FROM param_versions").fetchall()
-            decoders = c.execute("SELECT * FROM decoders").fetchall()
-            head = c.execute("SELECT value FROM meta WHERE key = 'seal_head'").fetchone()
-            audit_head = c.execute("SELECT value FROM meta WHERE key = 'audit_head'").fetchone()
-        problems: dict[str, str] = {}
-        acknowledged: set[str] = set()
-        latest: dict[tuple[str, str], str] = {}
-        deleted_after: dict[str, int] = {}
-        epoch: str | None = None
-        prev = GENESIS
-        for s in seals:
-            if s["prev"] != prev:
-                problems[f"seal:{s['seq']}:link"] = (
-                    f"seal {s['seq']} does not follow seal {s['seq'] - 1} (seals were removed, "
-                    "inserted or reordered)")
-            detail = _json(s["detail"])
-            if s["kind"] in ("key", "migration"):
-                epoch = detail.get("key_id") if isinstance(detail, dict) else None
-            mac = self._mac(s["prev"], s["seq"], s["time"], s["kind"], s["ref"], s["digest"],
-                            s["detail"])
-            if (self._key is not None and epoch == self.key_id
-                    and not hmac.compare_digest(mac, s["mac"])):
-                problems[f"seal:{s['seq']}:mac"] = (
-                    f"seal {s['seq']} ({s['kind']} {s['ref']}) fails its HMAC: edited, or "
-                    "forged without the key")
-            if s["kind"] == "acknowledge" and isinstance(detail, dict):
-                acknowledged.update(detail.get("problems", []))
-            latest[(s["kind"], s["ref"])] = s["digest"]
-            if s["kind"] == "deleted":
-                deleted_after[s["ref"]] = s["seq"]
-            prev = s["mac"]
-        if self._key is None:
-            problems["key:missing"] = (
-                f"the audit key file {self.key_file} is missing: the chain cannot be verified "
-                "(restore the file, or acknowledge to continue under a new key)")
-        elif seals and epoch != self.key_id:
-            problems[f"key:{self.key_id}"] = (
-                f"the audit key in {self.key_file} (id {self.key_id}) is not the key the chain "
-                f"was sealed with (id {epoch})")
-        if head is not None and seals:
-            recorded = _json(head[0])
-            if (seals[-1]["seq"], seals[-1]["mac"]) != (recorded.get("seq"), recorded.get("mac")):
-                problems[f"seal:{recorded.get('seq')}:head"] = (
-                    f"the last seal is {seals[-1]['seq']}, but seal {recorded.get('seq')} was "
-                    "recorded as the head (seals were removed)")
-        elif head is not None and not seals:
-            problems["seal:0:head"] = "every seal was removed"
-
-        sealed = {"audit": set(), "version": set(), "decoder": set()}
-        for (kind, ref) in latest:
-            if kind in sealed:
-                sealed[kind].add(ref)
-        first_bad: list[int] = []
-        for row in rows:
-            ref = str(row["id"])
-            digest = latest.get(("audit", ref))
-            if digest is None:
-                problems[f"audit:{ref}:unsealed"] = f"audit row {ref} has no seal (added "\
-                    "without the key)"
-                first_bad.append(row["id"])
-            elif digest != audit_digest(row):
-                problems[f"audit:{ref}:edited"] = f"audit row {ref} differs from what was sealed"
-                first_bad.append(row["id"])
-            sealed["audit"].discard(ref)
-        for ref in sorted(sealed["audit"], key=lambda r: int(r) if r.isdigit() else 0):
-            problems[f"audit:{ref}:removed"] = f"audit row {ref} was sealed but is gone"
-            if ref.isdigit():
-                first_bad.append(int(ref))
-        present_decoders = {d["id"] for d in decoders}
-        for v in versions:
-            ref = f"{v['decoder_id']}/{v['version']}"
-            digest = latest.get(("version", ref))
-            if digest is None:
-                problems[f"version:{ref}:unsealed"] = f"parameter version {ref} has no seal"
-            elif digest != version_digest(v):
-                problems[f"version:{ref}:edited"] = (
-                    f"parameter version {ref} differs from what was sealed (its stored document "
-                    "was edited)")
-            sealed["version"].discard(ref)
-        for ref in sorted(sealed["version"]):
-            decoder = ref.rsplit("/", 1)[0]
-            if decoder not in present_decoders and decoder in deleted_after:
-                continue
-            problems[f"version:{ref}:removed"] = f"parameter version {ref} was sealed but is gone"
-        for d in decoders:
-            digest = latest.get(("decoder", d["id"]))
-            if digest is None:
-                problems[f"decoder:{d['id']}:unsealed"] = f"decoder {d['id']} has no seal"
-            elif digest != decoder_digest(d, self._file(d)):
-                problems[f"decoder:{d['id']}:edited"] = (
-                    f"decoder {d['id']} (its row or decoder_files/{d['file']}) differs from what "
-                    "was sealed")
-            sealed["decoder"].discard(d["id"])
-        for ref in sorted(sealed["decoder"]):
-            if ref not in deleted_after:
-                problems[f"decoder:{ref}:removed"] = f"decoder {ref} was sealed but is gone"
-
-        ok_sha, count, bad = verify_chain(rows)
-        if ok_sha and audit_head is not None:
-            recorded = _json(audit_head[0])
-            last = rows[-1] if rows else None
-            if last is None or (last["id"], last["hash"]) != (recorded.get("id"),
-                                                            recorded.get("hash")):
-                ok_sha, bad = False, (last["id"] if last is not None else 0)
-        if not ok_sha:
-            problems[f"sha256:{bad}"] = f"the audit table's SHA-256 chain breaks at row {bad}"
-            first_bad.append(bad)
-
-        remaining = {k: v for k, v in problems.items() if k not in acknowledged}
-        bad_rows = [int(k.split(":")[1]) for k in remaining
-                    if k.split(":")[0] in ("audit", "sha256") and k.split(":")[1].isdigit()]
-        last_seal = seals[-1] if seals else None
-        return {
-            "ok": not remaining,
-            "state": "ok" if not remaining else "locked",
-            "checked": utc_now(),
-            "seals": len(seals), "audit_rows": len(rows), "versions": len(versions),
-            "decoders": len(decoders),
-            "head": None if last_seal is None else {"seq": last_seal["seq"],
-                                                     "time": last_seal["time"],
-                                                     "mac": last_seal["mac"]},
-            "key": {"file": str(self.key_file), "id": self.key_id},
-            "problems": [{"key": k, "what": v} for k, v in remaining.items()],
-            "acknowledged": len(problems) - len(remaining),
-            "first_bad": min(bad_rows) if bad_rows else None,
-            "sha256": {"ok": ok_sha, "rows": count, "first_bad": bad},
-        }
+        return check_seals(self.db, self._key, self.key_file, self._file)
 
     def verify(self) -> dict[str, Any]:
         """:meth:`check`, kept as :attr:`state`."""
@@ -442,7 +246,7 @@ class Seals:
         with self.db.write() as c:
             if any(k.startswith("key:") for k in keys):
                 if self._key is None:
-                    self._key = _make_key(self.key_file)
+                    self._key = make_key(self.key_file)
                 self.seal(c, "key", "", sha256(self.key_id),
                           {"key_id": self.key_id, "reason": "a new key, acknowledged by "
                            f"{actor}"})
@@ -478,9 +282,3 @@ class Seals:
             row = c.execute("SELECT mac FROM seals WHERE seq = ?", (head.get("seq"),)).fetchone()
         return row is not None and hmac.compare_digest(str(row["mac"]), str(head.get("mac")))
 
-
-def _json(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return {}

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .errors import Refused
+from ..errors import Refused
 
 ROLES = ("admin", "clinician", "viewer")
 
@@ -21,9 +21,9 @@ class UsersError(Exception):
 
 
 def _repository(args: argparse.Namespace) -> Any:
-    from .store.audit import AuditLog
-    from .store.db import Database
-    from .store.users import UserRepository
+    from ..store.audit import AuditLog
+    from ..store.db import Database
+    from ..store.users import UserRepository
 
     db = Database(Path(args.data_dir))
     return db, UserRepository(db, AuditLog(db))
@@ -38,7 +38,7 @@ def _by() -> dict[str, Any]:
 
 
 def _password(args: argparse.Namespace, username: str) -> str:
-    from .passwords import check_new_password
+    from ..passwords import check_new_password
 
     if args.password_stdin:
         password = sys.stdin.readline().rstrip("\r\n")
@@ -65,8 +65,8 @@ def _run(args: argparse.Namespace, action: Any) -> None:
 
 
 def _cmd_add(args: argparse.Namespace) -> None:
-    from .passwords import hash_password
-    from .store.users import check_username
+    from ..passwords import hash_password
+    from ..store.users import check_username
 
     def add(users: Any) -> None:
         check_username(args.name)
@@ -105,7 +105,7 @@ def _cmd_disable(args: argparse.Namespace, disabled: bool = True) -> None:
 
 
 def _cmd_passwd(args: argparse.Namespace) -> None:
-    from .passwords import hash_password
+    from ..passwords import hash_password
 
     def change(users: Any) -> None:
         users.get(args.name)  # 404 before asking for a password
@@ -117,7 +117,7 @@ def _cmd_passwd(args: argparse.Namespace) -> None:
     _run(args, change)
 
 
-def add_parser(commands: Any) -> None:
+def add_users_parser(commands: Any) -> None:
     """Register ``handtune users ...`` on the main parser's subcommands."""
     p = commands.add_parser("users", help="manage accounts: add, list, disable, passwd")
     actions = p.add_subparsers(dest="users_command", required=True, metavar="ACTION")

@@ -1,0 +1,120 @@
+"""The constrained search along the intended weight: :func:`optimize_constrained` finds the
+largest unintended cut whose intended RMSE stays within (1 + X) × the KF's on the scored
+(tuning) trials by a search over the intended weight, each step one
+:func:`~.dof_search.optimize_parameters` run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from ..decoder.threads import one_blas_thread
+from .dof_search import optimize_parameters
+from .objective import OptimizationResult, Progress
+from .scoring import TrialScorer
+
+CONSTRAINT_WEIGHTS = (1.0 / 16.0, 16.0)  # the intended weights the constrained search spans
+CONSTRAINT_BISECTIONS = 4
+
+
+@one_blas_thread
+def optimize_constrained(
+    scorer: TrialScorer,
+    max_intended_increase: float,
+    *,
+    intended_weight: float = 1.0,
+    progress: Progress | None = None,
+    **options: Any,
+) -> OptimizationResult:
+    """The largest unintended cut whose intended RMSE stays within (1 + X) × the KF's on the
+    scorer's trials (the tuning trials), X = ``max_intended_increase``, by a search over the
+    intended weight along the frontier (``options``: those of :func:`optimize_parameters`).
+
+    From ``intended_weight`` the weight is halved while the constraint holds (less weight on
+    intended movement cuts more unintended movement) or doubled until it holds, within
+    :data:`CONSTRAINT_WEIGHTS`; the step where it starts to hold is then bisected
+    (geometrically, :data:`CONSTRAINT_BISECTIONS` times). Of every optimisation run, the one
+    with the lowest unintended RMSE among those meeting the constraint is returned (the
+    frontier need not be monotonic); when none meets it, the one with the lowest intended
+    RMSE. Its ``constraint`` is ``{"max_intended_increase", "met", "kf_intended_rmse",
+    "intended_change", "weights_tried"}``.
+    """
+    x = float(max_intended_increase)
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"max_intended_increase: expected a finite value >= 0, got {x}")
+    if not (np.isfinite(intended_weight) and intended_weight > 0):
+        raise ValueError(f"intended_weight: expected a value > 0, got {intended_weight}")
+    started = time.perf_counter()
+    kf = scorer.scores(scorer.kf_output()).intended_rmse
+    if kf is None:
+        raise ValueError("max_intended_increase: the scored trials have no intended movement")
+    limit = (1.0 + x) * kf
+    low_w, high_w = CONSTRAINT_WEIGHTS
+    tried: dict[float, OptimizationResult] = {}
+    expected = 3 + CONSTRAINT_BISECTIONS
+
+    def run(w: float) -> bool:
+        i = len(tried)
+
+        def inner(fraction: float, message: str) -> None:
+            if progress is not None:
+                progress(min((i + fraction) / expected, 0.99), f"weight {w:.3g}: {message}")
+
+        tried[w] = optimize_parameters(scorer, intended_weight=w, progress=inner, **options)
+        return _intended(tried[w]) <= limit
+
+    w = float(min(max(intended_weight, low_w), high_w))
+    failing: float | None = None
+    meeting: float | None = None
+    if run(w):
+        meeting = w
+        while w / 2 >= low_w:
+            w /= 2
+            if not run(w):
+                failing = w
+                break
+            meeting = w
+    else:
+        failing = w
+        while w * 2 <= high_w:
+            w *= 2
+            if run(w):
+                meeting = w
+                break
+            failing = w
+    if failing is not None and meeting is not None:
+        for _ in range(CONSTRAINT_BISECTIONS):
+            mid = float(np.sqrt(failing * meeting))
+            if run(mid):
+                meeting = mid
+            else:
+                failing = mid
+    met = [r for r in tried.values() if _intended(r) <= limit]
+    if met:
+        best = min(met, key=lambda r: (_unintended(r), _intended(r)))
+    else:
+        best = min(tried.values(), key=lambda r: (_intended(r), _unintended(r)))
+    if progress is not None:
+        progress(1.0, f"weight {best.intended_weight:.3g} chosen")
+    constraint = {
+        "max_intended_increase": x,
+        "met": bool(met),
+        "kf_intended_rmse": float(kf),
+        "intended_change": (_intended(best) / kf - 1.0) if kf > 0 else 0.0,
+        "weights_tried": sorted(tried),
+    }
+    return dataclasses.replace(
+        best, constraint=constraint, timing_s=time.perf_counter() - started,
+        n_evaluations=sum(r.n_evaluations for r in tried.values()))
+
+
+def _intended(result: OptimizationResult) -> float:
+    return 0.0 if result.intended_rmse is None else result.intended_rmse
+
+
+def _unintended(result: OptimizationResult) -> float:
+    return 0.0 if result.unintended_rmse is None else result.unintended_rmse

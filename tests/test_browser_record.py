@@ -1,0 +1,162 @@
+"""Signals, Record and the participant's page in a real browser (issue 16): a simulated
+participant streams raw EMG and neural voltage over LSL in real time with three broken
+channels, following the cue of the recording handtune runs; the Signals view shows one level
+bar per channel and flags exactly the broken ones, the exclude switch and a raw trace work;
+the Record view records a short cued session with its progress, the participant's page shows
+the trial and the hand, and the session is stored with the excluded channel. Screenshots:
+signals, record, patient (docs)."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from browser_support import (  # noqa: F401 - fixtures
+    api,
+    browser,
+    live_server,
+    open_dashboard,
+    screenshot,
+    wait_for,
+)
+
+pytestmark = pytest.mark.browser
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+expect = playwright_api.expect
+pylsl = pytest.importorskip("pylsl")
+
+FAULTS = {"emg3": "flat", "emg7": "clipped", "emg12": "mains50"}
+
+
+class Streamer:
+    """The participant: real-time raw LSL streams that follow handtune's cue (read from
+    GET /api/recordings/current fifteen times a second)."""
+
+    def __init__(self, client, stream_type: str):
+        from handtune.simulate import Participant
+        from handtune.simulate.raw_stream import (
+            CueFollower,
+            RawParticipantStream,
+            lsl_stream_infos,
+        )
+
+        p = Participant.from_preset("amputee-emg", 2)
+        self.stream = RawParticipantStream(p, neural_electrodes=8, faults=FAULTS)
+        self.follower = CueFollower(p)
+        self.outlets = {i.name().rsplit("-", 1)[1]: pylsl.StreamOutlet(i)
+                        for i in lsl_stream_infos(self.stream, name=stream_type,
+                                                  stream_type=stream_type)}
+        self.client = client
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        cue, k, t0 = np.zeros(6), 0, time.perf_counter()
+        while not self._stop.is_set():
+            if k % 2 == 0:
+                r = self.client.get("/api/recordings/current")
+                state = r.json() if r.status_code == 200 else None
+                cue = np.array(state["cue"]) if state and state["state"] == "running" \
+                    else np.zeros(6)
+            for kind, x in self.stream.frame(self.follower.step(cue)).items():
+                self.outlets[kind].push_chunk(x)
+            k += 1
+            time.sleep(max(0.0, t0 + k / 30 - time.perf_counter()))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(5)
+
+
+def test_signals_record_and_the_participant_page(browser, live_server, api):  # noqa: F811
+    stream_type = f"exg-{uuid.uuid4().hex[:6]}"
+    streamer = Streamer(api, stream_type)
+    try:
+        with open_dashboard(browser, live_server,
+                            viewport={"width": 1440, "height": 900}) as dashboard:
+            page = dashboard.page
+            page.click("#tab-signals")
+            expect(page.locator("#view-signals")).to_be_visible()
+            page.select_option("#signals-source", "lsl-raw")
+            page.fill("#signals-lsl", stream_type)
+            page.click("#signals-start")
+            expect(page.locator("#signals-state")).to_have_text("running", timeout=30_000)
+            rows = page.locator("#signals-channels .signal-row")
+            expect(rows).to_have_count(8 + 32)
+            # the broken channels are flagged, and only they
+            for name, flag in (("emg3", "flat"), ("emg7", "saturated"), ("emg12", "mains")):
+                expect(page.locator(f'.signal-row[data-name="{name}"] .flag')).to_have_text(
+                    flag, timeout=30_000)
+            page.wait_for_timeout(1500)  # a few more windows
+            flagged = page.eval_on_selector_all(
+                ".signal-row.flagged", "rows => rows.map(r => r.dataset.name)")
+            assert sorted(flagged) == ["emg12", "emg3", "emg7"]
+            # switch emg3 off; trace emg5 and neural1
+            page.click('.signal-row[data-name="emg3"] input[role="switch"]')
+            expect(page.locator('.signal-row[data-name="emg3"]')).to_have_class(
+                "signal-row kind-emg flagged excluded")
+            page.check('.signal-row[data-name="emg5"] input[aria-label="trace emg5"]')
+            page.check('.signal-row[data-name="neural1"] input[aria-label="trace neural1"]')
+            page.wait_for_selector("#signals-traces .scatterlayer .trace")
+            page.wait_for_timeout(800)
+            screenshot(page, "signals", docs=True, full_page=True)
+            assert [c["name"] for c in api.get("/api/signals").json()["channels"]
+                    if c["excluded"]] == ["emg3"]
+
+            # -- record a short cued session -------------------------------------------------
+            page.click("#signals-next")
+            expect(page.locator("#view-record")).to_be_visible()
+            expect(page.locator("#record-excluded")).to_contain_text("emg3")
+            page.fill("#record-participant", "demo participant")
+            page.fill("#record-trials", "4")
+            page.fill("#record-hold", "1")
+            page.fill("#record-rest", "1")
+            boxes = page.locator('#record-movements input[type="checkbox"]')
+            for i in range(3, 13):  # three movements
+                boxes.nth(i).uncheck()
+            page.fill("#record-notes", "demo: three movements, four trials each")
+            page.click("#record-start")
+            expect(page.locator("#record-run")).to_be_visible()
+            expect(page.locator("#record-trial-text")).to_contain_text("trial 2 of 12",
+                                                                       timeout=60_000)
+            frame = page.frame_locator("#viewer-frame")
+            expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
+            expect(page.locator("#record-phase")).to_have_text("hold", timeout=30_000)
+            page.wait_for_timeout(300)
+            screenshot(page, "record", docs=True)
+
+            # -- the participant's page, a click away (on a second screen) ------------------------
+            with page.context.expect_page() as opened:
+                page.click("#record-patient-link")
+            patient = opened.value
+            patient.set_viewport_size({"width": 1280, "height": 800})
+            expect(patient.locator("#patient-hand")).to_be_visible(timeout=30_000)
+            expect(patient.frame_locator("#patient-hand").locator("canvas").first
+                   ).to_be_visible(timeout=30_000)
+            expect(patient.locator("#patient-trial")).to_contain_text("of 12", timeout=30_000)
+            patient.wait_for_timeout(2500)  # the viewer's first frames after connecting
+            expect(patient.locator("#patient-phase")).to_have_text("move", timeout=30_000)
+            assert patient.locator("#patient-movement").text_content().strip()
+            screenshot(patient, "patient", docs=True)
+
+            expect(page.locator("#record-done")).to_be_visible(timeout=120_000)
+            expect(page.locator("#record-done-text")).to_contain_text("Stored as session")
+            expect(patient.locator("#patient-trial")).to_contain_text("thank you")
+            session_id = page.evaluate("window.handtuneRecord.sessionId")
+            meta = api.get(f"/api/sessions/{session_id}").json()["meta"]
+            assert meta["participant"] == "demo participant"
+            assert meta["excluded_channels"] == ["emg3"] and meta["raw"]["kept"]
+            assert meta["notes"] == "demo: three movements, four trials each"
+            page.click("#record-train")
+            expect(page.locator("#view-train")).to_be_visible()
+            assert page.input_value("#train-session") == session_id
+            dashboard.check_no_errors()
+    finally:
+        streamer.stop()
+        api.post("/api/signals/stop")
