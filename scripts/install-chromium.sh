@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Install Debian's chromium for the browser tests when it is missing.
+# Install Debian's chromium for the browser tests when it is missing (and poppler-utils, whose
+# pdftoppm turns the report's PDF pages into images for the report's browser test).
 # Playwright drives /usr/bin/chromium; `playwright install` (a browser download) is never used.
 # Exits 0 without chromium when it cannot be installed (no root, no apt): the browser tests then
 # skip with a message saying so.
 set -u
-if [ -x /usr/bin/chromium ]; then
+if [ -x /usr/bin/chromium ] && command -v pdftoppm >/dev/null 2>&1; then
     echo "install-chromium: $(/usr/bin/chromium --version 2>/dev/null || echo chromium) already present"
     exit 0
 fi
@@ -23,7 +24,7 @@ if [ "$(id -u)" != "0" ]; then
 fi
 export DEBIAN_FRONTEND=noninteractive
 if $SUDO apt-get update -q >/tmp/install-chromium.log 2>&1 \
-    && $SUDO apt-get install -y -q chromium fonts-dejavu-core \
+    && $SUDO apt-get install -y -q chromium fonts-dejavu-core poppler-utils \
         >>/tmp/install-chromium.log 2>&1; then
     echo "install-chromium: installed $(/usr/bin/chromium --version 2>/dev/null)"
 else

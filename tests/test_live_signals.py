@@ -201,9 +201,11 @@ def test_the_live_loop_decodes_an_lsl_raw_stream(tmp_path):
         for _ in range(45):  # 1.5 s of signal, sent as the loop runs
             sender.send(np.zeros(len(DOF_NAMES)))
             time.sleep(1 / 60)
-        assert wait_for(lambda: service.status()["ticks"]["count"] > 60, 30)
         loop = service.running_loop()
-        assert loop.source.frames.frames_ == 45  # every frame sent became features
+        # every frame sent becomes features, and steps the filter
+        assert wait_for(lambda: loop.source.frames.frames_ == 45, 30), \
+            (loop.source.frames.frames_, loop.source.streams.stats())
+        assert wait_for(lambda: service.status()["ticks"]["count"] > 60, 30)
         assert service.status()["faults"]["wrong_length_frames"] == 0
     finally:
         service.shutdown()

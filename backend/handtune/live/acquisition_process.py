@@ -1,9 +1,10 @@
 """The signal monitor and the recordings in a process of their own, beside the live process.
 
 Monitoring and recording 32 EMG channels at 2 kHz and 96 neural electrodes at 30 kHz keeps a
-Python thread busy about a quarter of the time, mostly between numpy calls, holding the
+Python thread busy about a seventh of the time, mostly between numpy calls, holding the
 interpreter lock: in the live process the 30 Hz loop then waited for it (measured with
-bench/recording.py: 15 late and 3 dropped ticks in 600, against none alone). So the live
+bench/recording.py: 12 to 68 late and up to 26 dropped ticks in 600, against none alone; none
+with the acquisition in its own process). So the live
 process runs :class:`~.acquisition.SignalService` in a child process (:class:`AcquisitionProcess`)
 and keeps only what must stay with it: the viser hand, which shows each cue the child sends
 back. Calls and answers are plain picklable values over a local socket

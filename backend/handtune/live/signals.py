@@ -229,6 +229,7 @@ class SignalMonitor:
         self._levels = np.full(len(self.channels), np.nan)
         self._flags: list[list[str]] = [[] for _ in self.channels]
         self._details: dict[str, np.ndarray] = {}
+        self._settled = False
 
     def push(self, stream: int, samples: np.ndarray, *, update: bool = True) -> bool:
         """Consume a stream's samples; True when it closed a bin. Levels and flags are judged
@@ -279,13 +280,15 @@ class SignalMonitor:
                         f.append("noisy")
             flags.append(f)
         self._levels, self._flags = levels, flags
+        self._settled = bool(ready.all()) if n else False
         self._details = {"std": std, "mean": mean, "saturated_share": sat,
                          "mains_share": mains, "mains_hz": hz, "residual": residual,
                          "ready": ready}
 
     @property
     def settled(self) -> bool:
-        return all(m.settled for m in self.streams)
+        """Whether the flags were last judged on a full window of every stream."""
+        return self._settled
 
     def levels(self) -> list[float | None]:
         return [None if not np.isfinite(v) else round(float(v), 4) for v in self._levels]

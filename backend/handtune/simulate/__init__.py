@@ -19,6 +19,10 @@ Modules, one concept each:
 - :mod:`.participant`: :class:`Participant` (identity and feature model) and its live
   :class:`ParticipantStream`; :mod:`.noise` and :mod:`.exact` hold the random streams and the
   exact-arithmetic grids that make the live and the batch path bit-identical.
+- :mod:`.behaviour`: how a participant acts online, with visual feedback of the hand
+  (:class:`Behaviour`, the per-tick :class:`Controller`, the presets'
+  :data:`ONLINE_BEHAVIOURS`; docs/simulator.md): what :class:`handtune.live.SimulatorSource`
+  runs.
 - :mod:`.paradigm`: the cue (:func:`cue_trajectory`, minimum-jerk trials).
 - :mod:`.session`: :func:`simulate_session`; :mod:`.cohort`: :func:`simulate_cohort`.
 - :mod:`.raw`: 1 kHz EMG and spike trains (:func:`simulate_raw`, :func:`save_raw`).
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 from ..movements import MOVEMENTS_13, MOVEMENTS_16, movement_label, movement_target
 from ..session import DOF_NAMES, Session
+from .behaviour import ONLINE_BEHAVIOURS, Behaviour, Controller
 from .cohort import parse_cohort, simulate_cohort
 from .paradigm import RAMP_S, cue_trajectory
 from .participant import SMOOTH_FRAMES, Participant, ParticipantStream
@@ -42,10 +47,13 @@ __all__ = [
     "DOF_NAMES",
     "MOVEMENTS_13",
     "MOVEMENTS_16",
+    "ONLINE_BEHAVIOURS",
     "PRESETS",
     "RAMP_S",
     "RATE_HZ",
     "SMOOTH_FRAMES",
+    "Behaviour",
+    "Controller",
     "Participant",
     "ParticipantStream",
     "Preset",

@@ -7,10 +7,12 @@ source and the calibration against the paper's Fig. 8).
 turns what the participant sees (the target and the hand, ``reaction`` ticks late) into what
 they intend (the 6-DOF intent that drives :class:`~.participant.ParticipantStream`). Per DOF:
 
-1. **Plan.** When the seen target changes, the participant plans a minimum-jerk movement of
+1. **Plan.** When the seen target jumps (by more than ``step`` on a DOF), the participant
+   decides (``decision_s``, drawn per movement), then plans a minimum-jerk movement of
    ``ramp_s`` from the effort they exert now to ``target / g``, ``g`` their internal model of
    the hand's gain in that direction, with a lead of ``lead_s`` on the ramp (the inverse of
-   the hand's sluggishness: a pulse, then the step).
+   the hand's sluggishness: a pulse, then the step). A target that moves in small steps (a
+   cue being mimicked) is tracked: the goal follows it, nothing is re-planned.
 2. **Correct.** After the planned movement (``ramp_s + gate_s``), they integrate what they
    see of the error, ``e += integral * dt * w * (T - c)_band / g``: crossover-like, the rate
    divided by the gain they believe the hand has (a more sensitive hand, gentler
@@ -24,12 +26,14 @@ they intend (the 6-DOF intent that drives :class:`~.participant.ParticipantStrea
 4. **Noise.** Effort = plan + correction, times (1 + slow drift + motor noise + tremor): a
    slow AR(1) drift (``drift_sd``, ``drift_tau_s``), signal-dependent motor noise (AR(1),
    ``motor_sd``, ``motor_tau_s``) and physiological tremor (``tremor_sd`` at 8-12 Hz); plus,
-   on the DOFs the target does not move, a co-activation drawn per trial (``spill_sd`` times
-   the planned effort's largest magnitude).
+   on the DOFs the target does not move, a co-activation drawn per movement (``spill_sd``
+   times a unit normal, times the planned effort's largest magnitude).
 
-``wobble`` is the share of the preset's slow multiplicative fluctuation (``Preset.wobble_sd``,
-open-loop mimicry without feedback) that remains in the feature stream online; the drift and
-motor noise above replace the rest.
+``wobble`` and ``involuntary`` are the shares of the preset's slow multiplicative and
+additive fluctuations (``Preset.wobble_sd``, ``Preset.involuntary_sd``: open-loop mimicry
+without feedback) that remain in the feature stream online; the drift and motor noise above
+replace the rest. All random draws come from the participant's behaviour stream (seed
+purpose 3), so a run is reproducible.
 
 :meth:`Behaviour.proportional` is the old closed loop (intent = T + correction (T - c) + e),
 kept for participants without a behaviour model.
@@ -81,11 +85,11 @@ class Behaviour:
     def proportional(cls, correction: float = 0.3, integral: float = 0.0,
                      reaction_s: float | None = None) -> Behaviour:
         """The old closed loop: intent = T + correction (T - c) + e, e += integral dt (T - c),
-        e reset when the target changes; no plan, learning, dead band or noise."""
+        e reset whenever the target changes; no plan, learning, dead band or noise."""
         return cls(
             reaction_s=reaction_s, ramp_s=0.0, lead_s=0.0, correction=correction,
             integral=integral, decision_s=(0.0, 0.0), gate_s=0.0, band=0.0, attend=1.0,
-            push=1.0, learn=0.0,
+            push=1.0, learn=0.0, step=0.0,
             drift_sd=0.0, motor_sd=0.0, tremor_sd=0.0, spill_sd=0.0, wobble=1.0,
             involuntary=1.0,
         )
@@ -233,9 +237,8 @@ class Controller:
 
     def _track(self, target: np.ndarray) -> None:
         """A small change of the seen target: the goal follows it (same movement)."""
-        sd = self.behaviour.spill_sd
-        if sd and not self._moved.any():  # a movement that starts from rest
-            self._spill_unit = self._rng.normal(0.0, sd, self.n)
+        if self.behaviour.spill_sd and not self._moved.any():  # a movement from rest
+            self._spill_unit = self._rng.normal(0.0, self.behaviour.spill_sd, self.n)
         self._aim(target)
 
     def _aim(self, target: np.ndarray) -> None:
@@ -280,7 +283,9 @@ class Controller:
         return ar[0] + ar[1] + self._tremor.imag
 
 
-# The calibrated participants of each preset (docs/simulator.md, "Calibration").
+# The participants of each preset online (docs/simulator.md, "Calibration and results"): one
+# behaviour, calibrated with amputee-emg and amputee-neural against Fig. 8; intact-semg shares
+# it uncalibrated.
 ONLINE_BEHAVIOURS: dict[str, Behaviour] = {
     "amputee-emg": Behaviour(),
     "amputee-neural": Behaviour(),
