@@ -29,7 +29,8 @@ def test_two_alike_sessions_differ_on_the_page_and_can_be_named(browser, live_se
     with open_dashboard(browser, live_server) as dashboard:
         page = dashboard.page
         page.click("#tab-sessions")
-        rows = {s["id"]: page.locator(f"#sessions-table tr[data-session='{s['id']}']")
+        rows = {s["id"]: page.locator(
+                    f"#sessions-table tr[data-session='{s['id']}']:not(.session-edit-row)")
                 for s in (a, b)}
         texts = []
         for session, row in ((a, rows[a["id"]]), (b, rows[b["id"]])):

@@ -38,6 +38,7 @@ const SOURCES = {
   demo: "demo participant (handtune demo or serve --demo)",
   import: "imported .mat or NinaPro file",
   recording: "raw recording, features computed here",
+  recorded: "cued recording made in handtune (Record view)",
 };
 
 function channelText(counts) {
