@@ -4,8 +4,6 @@ and the hand-matching task. Request and response models, status codes and calls 
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import dataclasses
 import logging
 import typing
@@ -20,6 +18,7 @@ from ..deps import ActorDep, StoreDep
 from ..errors import ApiError
 from ..events import record_live
 from ..schemas import Reason, Strict
+from ..sockets import run_until_first_done, until_disconnect
 
 log = logging.getLogger(__name__)
 
@@ -250,22 +249,10 @@ async def live_ws(websocket: WebSocket) -> None:
         while True:
             await websocket.send_text(await sub.get())
 
-    async def receive() -> None:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                return
-
-    tasks = [asyncio.create_task(send()), asyncio.create_task(receive())]
     try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        await run_until_first_done(send(), until_disconnect(websocket))
     finally:
         service.broadcaster.unsubscribe(sub)
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
 
 
 @router.post("/api/live/task", response_model=TaskOut, status_code=202)

@@ -6,7 +6,6 @@ flags, raw traces on demand, the channels' exclude switches, and a WebSocket of 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import threading
 from typing import Annotated, Any
@@ -26,6 +25,7 @@ from ...live.signals import (
 )
 from ..errors import ApiError
 from ..schemas import Strict
+from ..sockets import run_until_first_done, until_disconnect
 from ..text import ascii_int
 from .live import SourceSpec
 
@@ -182,18 +182,4 @@ async def _poll(websocket: WebSocket, read: Any, *, key: str) -> None:
                 await websocket.send_text(json.dumps(value, separators=(",", ":")))
             await asyncio.sleep(WS_POLL_S)
 
-    async def receive() -> None:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                return
-
-    tasks = [asyncio.create_task(send()), asyncio.create_task(receive())]
-    try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+    await run_until_first_done(send(), until_disconnect(websocket))

@@ -12,7 +12,6 @@ The router is mounted with ``require("viewer")``: every signed-in role may watch
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import logging
 from typing import Any
@@ -24,6 +23,7 @@ from fastapi.responses import RedirectResponse, Response, StreamingResponse
 from starlette.background import BackgroundTask
 
 from ..errors import ApiError
+from ..sockets import run_until_first_done
 
 log = logging.getLogger(__name__)
 
@@ -130,15 +130,9 @@ async def viewer_ws(websocket: WebSocket) -> None:
             data = message.get("bytes")
             await viser.send(data if data is not None else message.get("text", ""))
 
-    tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser())]
     try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        await run_until_first_done(to_browser(), to_viser())
     finally:
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
         await viser.close()
         with contextlib.suppress(Exception):
             await websocket.close()
