@@ -94,15 +94,12 @@ def _wait_healthy(url: str, proc: subprocess.Popen, log: Path, timeout: float = 
     raise RuntimeError(f"server not healthy after {timeout} s:\n{log.read_text()[-4000:]}")
 
 
-@pytest.fixture(scope="module")
-def live_server(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    """``handtune``'s app under uvicorn in a subprocess, on free ports, with a fresh store."""
-    data_dir = tmp_path_factory.mktemp("store")
+@contextmanager
+def serve(data_dir: Path, log: Path) -> Iterator[LiveServer]:
+    """``handtune``'s app under uvicorn in a subprocess, on free ports, storing in ``data_dir``
+    and logging to ``log``, until the block ends (also used by bench/page.py)."""
     port, viser_port = free_port(), free_port()
-    OUTPUT.mkdir(parents=True, exist_ok=True)
-    log = OUTPUT / f"browser-server-{request.module.__name__}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning"}
     with open(log, "w") as out:
         proc = subprocess.Popen(
@@ -123,6 +120,16 @@ def live_server(
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+
+
+@pytest.fixture(scope="module")
+def live_server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
+    """The server (:func:`serve`) with a fresh store, for one test module."""
+    log = OUTPUT / f"browser-server-{request.module.__name__}.log"
+    with serve(tmp_path_factory.mktemp("store"), log) as server:
+        yield server
 
 
 @pytest.fixture(scope="module")
@@ -346,6 +353,7 @@ __all__ = [
     "live_server",
     "open_dashboard",
     "screenshot",
+    "serve",
     "simulate_session",
     "start_live",
     "stop_live",

@@ -534,6 +534,11 @@ def test_the_viewer_is_proxied_behind_the_sign_in(live_env):
     page = view.get("/viewer/")
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
     assert b"Viser" in page.content and page.headers["x-frame-options"] == "SAMEORIGIN"
+    # The pace script (viewer/pace.js) is the first script of viser's page, inside its <head>.
+    html = page.content.lower()
+    first = html.index(b"<script")
+    assert html.index(b"<head>") < first < html.index(b"handtuneviewerpace") < html.index(
+        b"</script>", first) < html.index(b"<script", first + 1)
     assert view.get("/viewer", follow_redirects=False).headers["location"] == "/viewer/"
     # viser listens on loopback only (and its own port serves the same page there).
     status = admin.get("/api/live").json()

@@ -158,6 +158,20 @@ def test_the_viser_hand_renders_and_moves(browser, live_server, api, decoder_id)
                 break
         assert moved > 0.002, f"the hand did not move: {moved:.4%} of the viewer's pixels changed"
         page.wait_for_selector("#live-chart .scatterlayer .trace")
+        # Software WebGL here (SwiftShader): the viewer paces itself (frontend/js/viewer_pace.js).
+        viewer = next(f for f in page.frames if "/viewer/" in f.url)
+        pace = viewer.evaluate("window.handtuneViewerPace")
+        assert pace["software"] and "SwiftShader" in pace["renderer"], pace
+        assert pace["fps"] == 12
+        before = viewer.evaluate("[window.handtuneViewerPace.frames, performance.now()]")
+        page.wait_for_timeout(3000)
+        after = viewer.evaluate("[window.handtuneViewerPace.frames, performance.now()]")
+        rate = (after[0] - before[0]) / ((after[1] - before[1]) / 1000)
+        assert 2 < rate <= 12.5, f"the hand drew {rate:.1f} frames/s (cap 12; it moves at 30 Hz)"
+        antialias = viewer.evaluate(
+            "Array.from(document.querySelectorAll('canvas')).map((c) => c.getContext('webgl2'))"
+            ".filter(Boolean).map((gl) => gl.getContextAttributes().antialias)")
+        assert antialias and not any(antialias), antialias
         dashboard.check_no_errors()
 
 

@@ -13,6 +13,10 @@ import { $, clearError, fmt, guarded, h, showError } from "./ui.js";
 
 const WINDOW_S = 10;
 const FLUSH_MS = 150;
+// Plotly redraws the whole chart at each flush (tens of ms where the computer is slow): the
+// next flush waits DRAW_SHARE times as long as this one took, so the traces never take more
+// than a quarter of the page's time from a typed value or the hand.
+const DRAW_SHARE = 3;
 const live = {
   ws: null,
   retry: 0,
@@ -70,6 +74,15 @@ function connect() {
     const delay = Math.min(5000, 250 * 2 ** live.retry++);
     setTimeout(connect, delay);
   };
+}
+
+function drawTraces() {
+  const started = performance.now();
+  try {
+    flushTraces(live);
+  } finally {
+    setTimeout(drawTraces, Math.max(FLUSH_MS, DRAW_SHARE * (performance.now() - started)));
+  }
 }
 
 // ---- viewer ------------------------------------------------------------------------------
@@ -233,6 +246,6 @@ export function setupLive() {
   });
   connect();
   setupTraces(live);
-  setInterval(() => flushTraces(live), FLUSH_MS);
+  drawTraces();
   setInterval(() => { if (state.view === "live" || state.view === "tune") pollStatus(); }, 2000);
 }

@@ -41,6 +41,8 @@ function parameterControl(dofName, field, dir) {
     number.value = Number(range.value).toFixed(b.digits);
     schedule(dofName, { [field]: { [dir]: Number(range.value) } });
   });
+  // Released (or stepped with the keyboard): send now, without waiting out the drag's debounce.
+  range.addEventListener("change", () => schedule(dofName, {}, 0));
   const errorId = `dof-${dofName}-error`;
   const limit = () => limits.params[field];
   number.addEventListener("input", () => {
@@ -57,7 +59,7 @@ function parameterControl(dofName, field, dir) {
     clearError(errorId);
     markField(number, "");
     range.value = String(value);
-    schedule(dofName, { [field]: { [dir]: value } });
+    schedule(dofName, { [field]: { [dir]: value } }, 0); // typed and committed: send at once
   });
   // An invalid entry never stays in the box: on blur it shows the value in use again.
   number.addEventListener("blur", () => {
@@ -160,7 +162,8 @@ function merge(into, partial) {
   return into;
 }
 
-/** Queue a partial change of one DOF; it is sent after DEBOUNCE_MS of quiet. */
+/** Queue a partial change of one DOF; it is sent after ``delay`` ms of quiet (DEBOUNCE_MS
+ * while a slider is dragged, 0 for a committed value). */
 function schedule(dofName, partial, delay = DEBOUNCE_MS) {
   let q = queues.get(dofName);
   if (!q) {

@@ -159,7 +159,12 @@ class Viewer:
 
 def configure_scene(server: viser.ViserServer) -> None:
     """Theme (no share button, no logo), +z up, lights, a floor grid, and an initial camera
-    on the hand (about 0.5 m away, 45° field of view: the 0.2 m hand fills the view)."""
+    on the hand (about 0.5 m away, 45° field of view: the 0.2 m hand fills the view).
+
+    No shadows and no environment map, a hemisphere light instead: where WebGL is drawn in
+    software (a clinic laptop without a graphics card) they cost most of each frame, 83 ms
+    with both against 29 ms without, measured in headless chromium (bench/page.py).
+    """
     server.gui.configure_theme(show_share_button=False, show_logo=False)
     server.gui.add_markdown(
         "Solid hand: decoder. Translucent hand: target. Spheres: green within the window "
@@ -167,7 +172,10 @@ def configure_scene(server: viser.ViserServer) -> None:
     )
     scene = server.scene
     scene.set_up_direction("+z")
-    scene.configure_default_lights(enabled=True, cast_shadow=True)
+    scene.configure_environment_map(hdri=None)
+    scene.configure_default_lights(enabled=True, cast_shadow=False)
+    scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255),
+                               ground_color=(120, 110, 100), intensity=1.2)
     scene.add_light_directional("/lights/key", intensity=1.0, wxyz=(0.88, 0.28, -0.36, 0.12))
     scene.add_grid("/floor", width=1.0, height=1.0, cell_size=0.02, section_size=0.1,
                    position=(0.0, 0.0, -0.16))

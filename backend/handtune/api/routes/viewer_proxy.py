@@ -22,6 +22,7 @@ from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response, StreamingResponse
 from starlette.background import BackgroundTask
 
+from ...viewer.pace import pace_script
 from ..errors import ApiError
 from ..sockets import run_until_first_done
 
@@ -83,6 +84,16 @@ async def viewer_http(path: str, request: Request) -> Response:
     headers = {k: v for k, v in answer.headers.items() if k.lower() in PASSED_HEADERS}
     headers.setdefault("cache-control", "no-store")
     headers["x-frame-options"] = "SAMEORIGIN"
+    if path in ("", "index.html") and answer.status_code == 200:
+        try:
+            page = with_pace(await answer.aread())  # decoded: httpx undoes viser's gzip
+        finally:
+            await answer.aclose()
+            await client.aclose()
+        for name in ("content-encoding", "content-length", "etag"):
+            headers.pop(name, None)
+        return Response(page if request.method == "GET" else b"", status_code=200,
+                        headers=headers, media_type="text/html")
 
     async def close() -> None:
         await answer.aclose()
@@ -90,6 +101,14 @@ async def viewer_http(path: str, request: Request) -> Response:
 
     return StreamingResponse(answer.aiter_raw(), status_code=answer.status_code,
                              headers=headers, background=BackgroundTask(close))
+
+
+def with_pace(page: bytes) -> bytes:
+    """viser's page with the viewer's pace script (:func:`handtune.viewer.pace_script`: the
+    hand's pace where WebGL is drawn in software) first in its ``<head>``."""
+    head = page.lower().find(b"<head>")
+    at = head + len(b"<head>") if head >= 0 else 0
+    return page[:at] + b"<script>" + pace_script() + b"</script>" + page[at:]
 
 
 @router.websocket(PREFIX)
