@@ -127,3 +127,28 @@ def test_sources_are_refused_with_the_field_that_is_wrong():
         with pytest.raises(Refused) as info:
             bridge.resolve_source(spec, "d", decoder)
         assert info.value.status == status and words in str(info.value), spec
+
+
+def test_a_simulator_started_from_the_page_is_the_participant_of_the_offline_study():
+    """Without correction / integral in the request the participant keeps its own visuomotor
+    loop (simulate/behaviour.py: integral correction, no proportional one), not the plain
+    proportional loop; explicit values still override it, and the status says which."""
+    from handtune.decoder import Decoder
+    from handtune.live.specs import make_source
+    from handtune.simulate import Participant, simulate_session
+
+    session = simulate_session("amputee-emg", 1, trials=1, hold_s=1.0)
+    decoder = Decoder(channels=8).fit(session)
+    bridge = LiveBridge(LiveService(), _Store(decoder))
+    own = Participant.from_preset("amputee-emg", 1).online_behaviour()
+    assert own.integral > 0 and own.correction == 0.0  # what the page must not lose
+    resolved, info = bridge.resolve_source({"kind": "simulator", "preset": "amputee-emg",
+                                            "seed": 1}, "d", decoder)
+    assert (resolved["correction"], resolved["integral"]) == (None, None)
+    assert (info["correction"], info["integral"]) == (own.correction, own.integral)
+    assert make_source(resolved, decoder).behaviour == own
+    resolved, info = bridge.resolve_source({"kind": "simulator", "preset": "amputee-emg",
+                                            "seed": 1, "correction": 0.5}, "d", decoder)
+    source = make_source(resolved, decoder)
+    assert (info["correction"], info["integral"]) == (0.5, own.integral)
+    assert (source.behaviour.correction, source.behaviour.integral) == (0.5, own.integral)

@@ -182,13 +182,16 @@ class LiveBridge:
             "kind": "simulator", "preset": preset, "seed": int(seed),
             "stream_seed": spec.get("stream_seed", 0),
             "reaction_ticks": spec.get("reaction_ticks"),
-            "correction": spec.get("correction", 0.3), "integral": spec.get("integral", 0.0),
+            # None: the participant's own visuomotor loop (simulate/behaviour.py), as offline.
+            "correction": spec.get("correction"), "integral": spec.get("integral"),
             "programme": bool(spec.get("programme", True) if programme is None else programme),
         }
         reaction = resolved["reaction_ticks"]
-        info = {**{k: resolved[k] for k in ("kind", "preset", "seed", "correction",
-                                             "integral", "programme")},
-                "reaction_ticks": participant.lag_samples if reaction is None else reaction}
+        behaviour = participant.online_behaviour()
+        info = {**{k: resolved[k] for k in ("kind", "preset", "seed", "programme")},
+                "reaction_ticks": participant.lag_samples if reaction is None else reaction,
+                **{k: float(getattr(behaviour, k) if resolved[k] is None else resolved[k])
+                   for k in ("correction", "integral")}}
         return resolved, info
 
     # -- hand-matching tasks ----------------------------------------------------------------------

@@ -46,8 +46,10 @@ class SimulatorSpec(Strict):
     reaction_ticks: int | None = Field(None, ge=0, le=90,
                                        description="perception delay; default the "
                                        "participant's reaction lag")
-    correction: float = Field(0.3, ge=0, le=5, description="intent = T + correction (T - c)")
-    integral: float = Field(0.0, ge=0, le=10, description="slow effort correction, per second")
+    correction: float | None = Field(None, ge=0, le=5, description="proportional correction "
+                                     "of the seen error; default the participant's own")
+    integral: float | None = Field(None, ge=0, le=10, description="integral correction of the "
+                                   "seen error, per second; default the participant's own")
     programme: bool = Field(True, description="cycle through the movements when no task runs")
 
 
