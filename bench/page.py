@@ -30,11 +30,17 @@ from pathlib import Path
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from browser_support import (  # noqa: E402 - tests/ first on the path
-    VIEWPORT, ensure_decoder, launch_chromium, serve, start_live, stop_live,
+from load import busy_cores
+
+from browser_support import (
+    VIEWPORT,
+    ensure_decoder,
+    launch_chromium,
+    serve,
+    start_live,
+    stop_live,
 )
-from chromium import CHROMIUM  # noqa: E402
-from load import busy_cores  # noqa: E402 - bench/load.py, beside this file
+from chromium import CHROMIUM
 
 # Recorded in the page: Enter's event time, each PATCH's fetch time, each band move and the
 # frame painted after it, and the main thread's long tasks.
@@ -70,7 +76,9 @@ def measure(browser, server, dof: str, hand: bool, trials: int) -> dict:
     context = browser.new_context(viewport=VIEWPORT)
     try:
         context.add_init_script(PROBE)
-        context.add_init_script(f"localStorage.setItem('handtune.viewer', '{'on' if hand else 'off'}')")
+        context.add_init_script(
+            f"localStorage.setItem('handtune.viewer', '{'on' if hand else 'off'}')"
+        )
         page = context.new_page()
         page.set_default_timeout(60_000)
         page.goto(f"{server.url}/?token={server.token}")
@@ -93,17 +101,21 @@ def measure(browser, server, dof: str, hand: bool, trials: int) -> dict:
             if trial == 0:  # the editing session's reason, asked once (or kept from before)
                 page.wait_for_function(
                     "(p) => window.__bench.patches.length > p || document.querySelector('#reason-dialog').open",
-                    arg=before[0])
+                    arg=before[0],
+                )
                 if page.locator("#reason-dialog").is_visible():
                     page.click("#reason-ok")
             page.wait_for_function(
                 "([p, v]) => window.__bench.patches.length > p && window.__bench.painted.length > v",
-                arg=before, timeout=30_000)
+                arg=before,
+                timeout=30_000,
+            )
             page.evaluate("window.handtune.settled()")
             if trial:
                 key, patch, painted = page.evaluate(
                     "([p, v]) => [window.__bench.keys.at(-1), window.__bench.patches[p], window.__bench.painted[v]]",
-                    before)
+                    before,
+                )
                 to_patch.append(patch - key)
                 to_visible.append(painted - key)
             time.sleep(0.4)
@@ -118,8 +130,11 @@ def measure(browser, server, dof: str, hand: bool, trials: int) -> dict:
             pace["fps_drawn"] = (pace["frames"] - frames) / 2.0
         ticks = page.evaluate("window.handtuneLive.ticks")
         return {
-            "patch": to_patch, "visible": to_visible,
-            "longtask_ms_per_s": busy[0] / seconds, "ticks": ticks, "pace": pace,
+            "patch": to_patch,
+            "visible": to_visible,
+            "longtask_ms_per_s": busy[0] / seconds,
+            "ticks": ticks,
+            "pace": pace,
         }
     finally:
         context.close()
@@ -135,34 +150,51 @@ def main() -> None:
         return
     from playwright.sync_api import sync_playwright
 
-    with tempfile.TemporaryDirectory() as tmp, serve(Path(tmp) / "store", Path(tmp) / "server.log") as server:
-        with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {server.token}"},
-                          timeout=60) as api:
-            decoder = ensure_decoder(api)
-            dof = api.get(f"/api/decoders/{decoder['id']}/params").json()["dofs"][0]["name"]
-            start_live(api, decoder["id"])
-            try:
-                with sync_playwright() as p, busy_cores(args.busy):
-                    browser = launch_chromium(p)
-                    try:
-                        results = {hand: measure(browser, server, dof, hand, args.trials)
-                                   for hand in (False, True)}
-                    finally:
-                        browser.close()
-            finally:
-                stop_live(api)
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        serve(Path(tmp) / "store", Path(tmp) / "server.log") as server,
+        httpx.Client(
+            base_url=server.url, headers={"Authorization": f"Bearer {server.token}"}, timeout=60
+        ) as api,
+    ):
+        decoder = ensure_decoder(api)
+        dof = api.get(f"/api/decoders/{decoder['id']}/params").json()["dofs"][0]["name"]
+        start_live(api, decoder["id"])
+        try:
+            with sync_playwright() as p, busy_cores(args.busy):
+                browser = launch_chromium(p)
+                try:
+                    results = {
+                        hand: measure(browser, server, dof, hand, args.trials)
+                        for hand in (False, True)
+                    }
+                finally:
+                    browser.close()
+        finally:
+            stop_live(api)
     off, on = results[False], results[True]
-    print(f"page at {VIEWPORT['width']}x{VIEWPORT['height']}, {args.trials} typed thresholds each, "
-          f"{args.busy} core(s) kept busy; median / max in ms")
+    print(
+        f"page at {VIEWPORT['width']}x{VIEWPORT['height']}, {args.trials} typed thresholds each, "
+        f"{args.busy} core(s) kept busy; median / max in ms"
+    )
     print(f"{'figure':<22}{'hand off':>16}{'hand on':>16}{'on / off':>10}{'target':>8}")
-    for key, label, target in (("patch", "input -> PATCH", 100), ("visible", "input -> visible", 200)):
+    for key, label, target in (
+        ("patch", "input -> PATCH", 100),
+        ("visible", "input -> visible", 200),
+    ):
         a, b = statistics.median(off[key]), statistics.median(on[key])
-        print(f"{label:<22}{a:>8.0f} / {max(off[key]):<5.0f}{b:>8.0f} / {max(on[key]):<5.0f}"
-              f"{b / a:>10.2f}{target:>8}")
-    print(f"{'long tasks (ms/s)':<22}{off['longtask_ms_per_s']:>16.0f}{on['longtask_ms_per_s']:>16.0f}")
+        print(
+            f"{label:<22}{a:>8.0f} / {max(off[key]):<5.0f}{b:>8.0f} / {max(on[key]):<5.0f}"
+            f"{b / a:>10.2f}{target:>8}"
+        )
+    print(
+        f"{'long tasks (ms/s)':<22}{off['longtask_ms_per_s']:>16.0f}{on['longtask_ms_per_s']:>16.0f}"
+    )
     pace = on["pace"]
-    print(f"viewer: WebGL renderer {pace['renderer']!r}, software: {pace['software']}, "
-          f"cap {pace['fps']} fps, drew {pace['fps_drawn']:.1f} frames/s")
+    print(
+        f"viewer: WebGL renderer {pace['renderer']!r}, software: {pace['software']}, "
+        f"cap {pace['fps']} fps, drew {pace['fps_drawn']:.1f} frames/s"
+    )
 
 
 if __name__ == "__main__":

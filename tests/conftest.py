@@ -33,15 +33,15 @@ def make_session(
     mixing = rng.normal(size=(n_dofs, n_channels))
     activity = np.maximum(kinematics @ mixing, 0) + np.maximum(-kinematics @ mixing[::-1], 0)
     features = 1.0 + activity + 0.1 * rng.normal(size=(t, n_channels))
-    fields = dict(
-        features=features,
-        kinematics=kinematics,
-        rate_hz=30.0,
-        trial_bounds=np.asarray(bounds),
-        channel_kinds=["emg"] * n_channels,
-        dof_names=["thumb_flex", "thumb_abd", "index_flex", "middle_flex", "wrist_flex",
+    fields = {
+        "features": features,
+        "kinematics": kinematics,
+        "rate_hz": 30.0,
+        "trial_bounds": np.asarray(bounds),
+        "channel_kinds": ["emg"] * n_channels,
+        "dof_names": ["thumb_flex", "thumb_abd", "index_flex", "middle_flex", "wrist_flex",
                    "wrist_pron"][:n_dofs],
-    )
+    }
     fields.update(overrides)
     return Session(**fields)
 

@@ -257,16 +257,18 @@ def test_concurrent_patches_make_gapless_versions(server, session_bytes):
 
 def test_restart_sees_everything(tmp_path, session_bytes):
     data = tmp_path / "data"
-    with serve_in_thread(_settings(data)) as first:
-        with httpx.Client(base_url=first.url, headers=first.headers, timeout=60) as c:
-            s = upload(c, session_bytes).json()
-            d = train(c, s["id"], channels=8)
-            c.patch(f"/api/decoders/{d['id']}/params/wrist_pron", json={"enabled": False})
-            before = {path: c.get(path).json() for path in (
-                "/api/sessions", "/api/decoders", f"/api/decoders/{d['id']}/params",
-                f"/api/decoders/{d['id']}/params/history", "/api/audit", "/api/jobs",
-                f"/api/sessions/{s['id']}/traces")}
-            exported = c.get(f"/api/decoders/{d['id']}/export").json()
+    with (
+        serve_in_thread(_settings(data)) as first,
+        httpx.Client(base_url=first.url, headers=first.headers, timeout=60) as c,
+    ):
+        s = upload(c, session_bytes).json()
+        d = train(c, s["id"], channels=8)
+        c.patch(f"/api/decoders/{d['id']}/params/wrist_pron", json={"enabled": False})
+        before = {path: c.get(path).json() for path in (
+            "/api/sessions", "/api/decoders", f"/api/decoders/{d['id']}/params",
+            f"/api/decoders/{d['id']}/params/history", "/api/audit", "/api/jobs",
+            f"/api/sessions/{s['id']}/traces")}
+        exported = c.get(f"/api/decoders/{d['id']}/export").json()
     with serve_in_thread(_settings(data)) as second:
         assert second.token == first.token
         with httpx.Client(base_url=second.url, headers=second.headers, timeout=60) as c:
@@ -316,23 +318,25 @@ def test_training_failure_stores_nothing(server, session_bytes, monkeypatch):
 
 def test_killed_worker_process_fails_the_job_only(tmp_path, session_bytes):
     settings = _settings(tmp_path / "data", job_executor="process", job_workers=1)
-    with serve_in_thread(settings) as running:
-        with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
-            s = upload(c, session_bytes).json()
-            job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 96}).json()
-            deadline = time.monotonic() + 60
-            while c.get(f"/api/jobs/{job['id']}").json()["state"] != "running":
-                assert time.monotonic() < deadline, f"job {job['id']} never started running"
-                time.sleep(0.01)
-            for process in running.app.state.jobs.processes():
-                os.kill(process.pid, 9)
-            failed = wait_job(c, job["id"])
-            assert failed["state"] == "failed" and "worker process died" in failed["message"]
-            assert c.get("/api/decoders").json() == []
-            data = running.app.state.settings.data_dir
-            assert list((data / "decoder_files").iterdir()) == []
-            # The pool comes back for the next job.
-            assert train(c, s["id"], channels=8)["session"] == s["id"]
+    with (
+        serve_in_thread(settings) as running,
+        httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c,
+    ):
+        s = upload(c, session_bytes).json()
+        job = c.post(f"/api/sessions/{s['id']}/decoders", json={"channels": 96}).json()
+        deadline = time.monotonic() + 60
+        while c.get(f"/api/jobs/{job['id']}").json()["state"] != "running":
+            assert time.monotonic() < deadline, f"job {job['id']} never started running"
+            time.sleep(0.01)
+        for process in running.app.state.jobs.processes():
+            os.kill(process.pid, 9)
+        failed = wait_job(c, job["id"])
+        assert failed["state"] == "failed" and "worker process died" in failed["message"]
+        assert c.get("/api/decoders").json() == []
+        data = running.app.state.settings.data_dir
+        assert list((data / "decoder_files").iterdir()) == []
+        # The pool comes back for the next job.
+        assert train(c, s["id"], channels=8)["session"] == s["id"]
 
 
 def test_demo_first_start(tmp_path, monkeypatch):
@@ -340,20 +344,24 @@ def test_demo_first_start(tmp_path, monkeypatch):
 
     monkeypatch.setitem(work.DEMO_SESSION, "trials", 2)  # the same participant, shorter
     monkeypatch.setitem(work.DEMO_SESSION, "hold_s", 1.0)
-    with serve_in_thread(_settings(tmp_path / "data", demo=True)) as running:
-        with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
-            jobs = c.get("/api/jobs", params={"kind": "demo"}).json()
-            assert len(jobs) == 1
-            job = wait_job(c, jobs[0]["id"])
-            assert job["state"] == "done", job
-            sessions = c.get("/api/sessions").json()
-            assert [x["source"] for x in sessions] == ["demo"]
-            assert sessions[0]["participant"] == "sim-amputee-emg-0"
-            assert c.get(f"/api/decoders/{job['result']['decoder']}").json()["session"] \
-                == sessions[0]["id"]
-    with serve_in_thread(_settings(tmp_path / "data", demo=True)) as running:
-        with httpx.Client(base_url=running.url, headers=running.headers) as c:
-            assert len(c.get("/api/jobs", params={"kind": "demo"}).json()) == 1  # not again
+    with (
+        serve_in_thread(_settings(tmp_path / "data", demo=True)) as running,
+        httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c,
+    ):
+        jobs = c.get("/api/jobs", params={"kind": "demo"}).json()
+        assert len(jobs) == 1
+        job = wait_job(c, jobs[0]["id"])
+        assert job["state"] == "done", job
+        sessions = c.get("/api/sessions").json()
+        assert [x["source"] for x in sessions] == ["demo"]
+        assert sessions[0]["participant"] == "sim-amputee-emg-0"
+        assert c.get(f"/api/decoders/{job['result']['decoder']}").json()["session"] \
+            == sessions[0]["id"]
+    with (
+        serve_in_thread(_settings(tmp_path / "data", demo=True)) as running,
+        httpx.Client(base_url=running.url, headers=running.headers) as c,
+    ):
+        assert len(c.get("/api/jobs", params={"kind": "demo"}).json()) == 1  # not again
 
 
 def test_upload_through_the_importers(server):
@@ -502,16 +510,18 @@ def test_cookie_alone_needs_the_own_origin_for_unsafe_methods(tmp_path):
 
 
 def test_health_counts_only_with_the_token(tmp_path):
-    with serve_in_thread(_settings(tmp_path / "data")) as running:
-        with httpx.Client(base_url=running.url) as c:
-            public = c.get("/api/health").json()
-            assert set(public) == {"status", "version"} and public["status"] == "ok"
-            wrong = c.get("/api/health", headers={"Authorization": "Bearer nope"})
-            assert wrong.status_code == 200 and set(wrong.json()) == {"status", "version"}
-            full = c.get("/api/health", headers=running.headers).json()
-            assert full == {**public, "sessions": 0, "decoders": 0, "jobs_running": 0}
-            c.cookies.set("handtune_token", running.token)
-            assert c.get("/api/health").json()["sessions"] == 0
+    with (
+        serve_in_thread(_settings(tmp_path / "data")) as running,
+        httpx.Client(base_url=running.url) as c,
+    ):
+        public = c.get("/api/health").json()
+        assert set(public) == {"status", "version"} and public["status"] == "ok"
+        wrong = c.get("/api/health", headers={"Authorization": "Bearer nope"})
+        assert wrong.status_code == 200 and set(wrong.json()) == {"status", "version"}
+        full = c.get("/api/health", headers=running.headers).json()
+        assert full == {**public, "sessions": 0, "decoders": 0, "jobs_running": 0}
+        c.cookies.set("handtune_token", running.token)
+        assert c.get("/api/health").json()["sessions"] == 0
 
 
 def _on_event_loop() -> bool:

@@ -84,14 +84,16 @@ def env(tmp_path_factory):
     settings = Settings(data_dir=data, port=0, job_executor="thread", live=False,
                         frontend_dir=None, upload_max_bytes=UPLOAD_MAX)
     good = npz_bytes(_arrays(session))
-    with serve_in_thread(settings) as running:
-        with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c:
-            sid = c.post("/api/sessions", files={"file": ("s.npz", good)}).json()["id"]
-            job = c.post(f"/api/sessions/{sid}/decoders", json={"channels": 8}).json()
-            did = finished_job(c, job["id"])["result"]["decoder"]
-            c.patch(f"/api/decoders/{did}/params/thumb_flex", json={"gain": {"pos": 1.5}})
-            yield {"client": c, "running": running, "session": session, "sid": sid,
-                   "did": did, "good": good, "data": data}
+    with (
+        serve_in_thread(settings) as running,
+        httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as c,
+    ):
+        sid = c.post("/api/sessions", files={"file": ("s.npz", good)}).json()["id"]
+        job = c.post(f"/api/sessions/{sid}/decoders", json={"channels": 8}).json()
+        did = finished_job(c, job["id"])["result"]["decoder"]
+        c.patch(f"/api/decoders/{did}/params/thumb_flex", json={"gain": {"pos": 1.5}})
+        yield {"client": c, "running": running, "session": session, "sid": sid,
+               "did": did, "good": good, "data": data}
 
 
 def snapshot(env) -> dict:

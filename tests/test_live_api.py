@@ -374,7 +374,7 @@ def test_lsl_garbage_frames_are_implausible_and_a_stall_rests(server):
 
 
 def test_what_drives_the_hand_cannot_be_deleted_and_a_failed_start_changes_nothing(server):
-    running, client, session_id, decoder_id = server
+    _running, client, session_id, decoder_id = server
     r = client.post("/api/live/start", json={"decoder": decoder_id,
                                              "source": {"kind": "replay"}})
     assert r.status_code == 200, r.text

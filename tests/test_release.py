@@ -73,9 +73,9 @@ def test_docker_image_runs_the_serve_entry_point_with_a_health_check():
     )
     assert "/api/health" in dockerfile and re.search(r"^USER (?!root)\w+", dockerfile, re.MULTILINE)
     # One port: the 3D hand is proxied under /viewer/ behind the sign-in (issue 15).
-    assert 'VOLUME ["/data"]' in dockerfile and re.search(r"^EXPOSE 8000$", dockerfile, re.M)
+    assert 'VOLUME ["/data"]' in dockerfile and re.search(r"^EXPOSE 8000$", dockerfile, re.MULTILINE)
     compose = (ROOT / "docker" / "compose.yaml").read_text()
-    assert re.findall(r'^\s+- "([^"]+)"', compose, re.M)[:1] == ["127.0.0.1:8000:8000"]
+    assert re.findall(r'^\s+- "([^"]+)"', compose, re.MULTILINE)[:1] == ["127.0.0.1:8000:8000"]
     assert "8080" not in re.search(r"ports:\n((?:\s+- .*\n)+)", compose).group(1)
     # A non-editable install finds the dashboard only through HANDTUNE_FRONTEND_DIR.
     frontend = re.search(r"HANDTUNE_FRONTEND_DIR=(\S+)", dockerfile).group(1)
@@ -106,7 +106,7 @@ def test_scripted_tuning_example_runs_green(live_server):
     result = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "scripted_tuning.py"), "--url", url,
          "--token", token],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, check=False,
     )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "chain intact: True" in result.stdout
@@ -119,7 +119,7 @@ def test_fresh_clone_serves_with_the_readme_command_alone(tmp_path):
     if shutil.which("git") is None or shutil.which("make") is None:
         pytest.skip("git and make are needed to check a fresh clone")
     if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
-                      capture_output=True).returncode != 0:
+                      capture_output=True, check=False).returncode != 0:
         pytest.skip("not a git checkout: nothing to clone")
     clone = tmp_path / "handtune"
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)

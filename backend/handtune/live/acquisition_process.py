@@ -156,7 +156,7 @@ class AcquisitionProcess:
             if self.viewer is not None:
                 try:
                     self.viewer.show(values, None, self.window)
-                except Exception:  # noqa: BLE001 - the hand is a sink, never fatal
+                except Exception:
                     log.debug("viewer show failed", exc_info=True)
 
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:

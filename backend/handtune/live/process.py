@@ -84,7 +84,7 @@ def _child(commands: Any, ticks: Any, viewer_host: str | None, viewer_port: int 
                 commands.send(("ok", result))
             except LiveError as exc:
                 commands.send(("refused", exc.status, str(exc)))
-            except Exception as exc:  # noqa: BLE001 - the server answers 500 with it
+            except Exception as exc:
                 log.exception("live call %s failed", name)
                 commands.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
