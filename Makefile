@@ -7,7 +7,7 @@ HOST ?= 127.0.0.1
 PORT ?= 8000
 VISER_PORT ?= 8080
 
-.PHONY: serve test demo bench lint clean
+.PHONY: serve test demo bench bench-busy lint clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,7 +32,13 @@ demo: $(BIN)/.installed
 	$(BIN)/handtune demo --data-dir sessions --preset amputee-emg --seed 0
 
 bench: $(BIN)/.installed-test
-	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	for b in bench/*.py; do case $$b in */under_load.py) continue;; esac; \
+		echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+# Each benchmark idle and with every core kept busy, its figures side by side (idle→busy).
+bench-busy: $(BIN)/.installed-test
+	for b in bench/*.py; do case $$b in */under_load.py|*/load.py|*/study.py) continue;; esac; \
+		$(BIN)/python bench/under_load.py $$b || exit 1; done
 
 lint: $(BIN)/.installed-test
 	$(BIN)/ruff check backend tests bench
