@@ -6,7 +6,6 @@ once, and Resume brings the hand back. Screenshots: tune-not-driving, live-fault
 from __future__ import annotations
 
 import threading
-import time
 import uuid
 from collections.abc import Iterator
 
@@ -32,15 +31,39 @@ expect = playwright_api.expect
 pylsl = pytest.importorskip("pylsl", reason="pylsl is not installed")
 
 
+@pytest.fixture(scope="module")
+def trained(live_server) -> tuple[str, str]:  # noqa: F811 - fixture
+    """(older, newer) decoders of one session, trained once for the module's tests (neither
+    changes them: they only start and stop loops on them)."""
+    with live_server.client() as client:
+        session = ensure_session(client)["id"]
+        older = train_decoder(client, session)["id"]
+        newer = train_decoder(client, session, seed=1)["id"]
+    return older, newer
+
+
 @pytest.fixture()
-def two_decoders(api) -> Iterator[tuple[str, str]]:  # noqa: F811 - fixture
+def two_decoders(api, trained) -> Iterator[tuple[str, str]]:  # noqa: F811 - fixture
     """(older, newer) decoders of one session; no loop runs before or after the test."""
-    session = ensure_session(api)["id"]
-    older = train_decoder(api, session)["id"]
-    newer = train_decoder(api, session, seed=1)["id"]
     stop_live(api)
-    yield older, newer
+    yield trained
     stop_live(api)
+
+
+def _live_poll(response) -> bool:
+    """A poll of GET /api/live: driving.js's every second (which decoder drives the hand, the
+    notice), live.js's every 2 s in Tune and Live."""
+    return response.request.method == "GET" and response.url.split("?")[0].endswith("/api/live")
+
+
+# Records from now on whether the notice was hidden, even for a moment between two checks (a
+# record whose old value is not null: the attribute was there before the change).
+WATCH_HIDDEN = """(notice) => {
+  window.noticeWasHidden = notice.hidden;
+  new MutationObserver((records) => {
+    window.noticeWasHidden ||= notice.hidden || records.some((r) => r.oldValue !== null);
+  }).observe(notice, { attributes: true, attributeFilter: ["hidden"], attributeOldValue: true });
+}"""
 
 
 def test_the_page_edits_the_decoder_that_drives_the_hand_or_says_it_does_not(
@@ -67,12 +90,20 @@ def test_the_page_edits_the_decoder_that_drives_the_hand_or_says_it_does_not(
         notice = page.locator("#tune-not-driving")
         expect(notice).to_be_visible(timeout=15_000)
         expect(notice).to_contain_text("NOT driving the hand")
-        time.sleep(2.5)  # it stays while the page polls
-        expect(notice).to_be_visible()
+        # It stays while the page polls, never hidden (watched while we visit the other
+        # views): three polls answered are at least two of driving.js's, the first long
+        # rendered by the third.
+        polls: list = []
+        page.on("response", lambda r: polls.append(r) if _live_poll(r) else None)
+        notice.evaluate(WATCH_HIDDEN)
         for view in ("sessions", "evaluate", "live"):  # the banner is on every view
             page.click(f"#tab-{view}")
             expect(banner).to_be_visible()
         page.click("#tab-tune")
+        while len(polls) < 3:
+            page.wait_for_event("response", _live_poll, timeout=5_000)
+        expect(notice).to_be_visible()
+        assert page.evaluate("window.noticeWasHidden") is False
         screenshot(page, "tune-not-driving", docs=True)
         page.click("#tune-switch")
         expect(page.locator("#decoder-select")).to_have_value(older)

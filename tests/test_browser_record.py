@@ -23,6 +23,7 @@ from browser_support import (  # noqa: F401 - fixtures
     screenshot,
     wait_for,
 )
+from handtune.live.signals import WINDOW_BINS
 
 pytestmark = pytest.mark.browser
 
@@ -31,6 +32,25 @@ expect = playwright_api.expect
 pylsl = pytest.importorskip("pylsl")
 
 FAULTS = {"emg3": "flat", "emg7": "clipped", "emg12": "mains50"}
+# The viser viewer has drawn n frames: its pace script counts them in software WebGL (at most
+# 12 a second, handtune/viewer/pace.js; viser draws on demand, and at least once a second);
+# with a GPU nothing is counted and nothing slows it, so there is nothing to wait for.
+VIEWER_DREW = """(n) => { const p = window.handtuneViewerPace;
+  return Boolean(p) && (!p.software || p.frames >= n); }"""
+# Every phase the participant's page shows from now on, with the movement shown with it: "move"
+# lasts one 0.3 s ramp a trial, too short to catch reliably by looking now and then.
+WATCH_PHASES = """() => {
+  const phase = document.getElementById("patient-phase");
+  const movement = document.getElementById("patient-movement");
+  const shown = window.phasesShown = [];
+  const note = () => {
+    const now = [phase.textContent, movement.textContent];
+    const last = shown[shown.length - 1];
+    if (!last || last[0] !== now[0] || last[1] !== now[1]) shown.push(now);
+  };
+  note();
+  new MutationObserver(note).observe(phase, { childList: true, characterData: true, subtree: true });
+}"""
 
 
 class Streamer:
@@ -74,6 +94,17 @@ class Streamer:
         self.thread.join(5)
 
 
+def wait_viewer_frames(iframe, frames: int, *, from_now: bool = False) -> None:
+    """Wait until the viser viewer in the ``iframe`` element (a locator) has drawn ``frames``
+    frames since it loaded, or ``from_now`` (see :data:`VIEWER_DREW`). Polled on a timer:
+    Playwright's animation-frame polling there would go through the pace script and count."""
+    frame = iframe.element_handle().content_frame()
+    frame.wait_for_function("() => Boolean(window.handtuneViewerPace)", polling=100,
+                            timeout=30_000)
+    start = frame.evaluate("window.handtuneViewerPace.frames") if from_now else 0
+    frame.wait_for_function(VIEWER_DREW, arg=start + frames, polling=100, timeout=30_000)
+
+
 def test_signals_record_and_the_participant_page(browser, live_server, api):  # noqa: F811
     stream_type = f"exg-{uuid.uuid4().hex[:6]}"
     streamer = Streamer(api, stream_type)
@@ -93,7 +124,12 @@ def test_signals_record_and_the_participant_page(browser, live_server, api):  # 
             for name, flag in (("emg3", "flat"), ("emg7", "saturated"), ("emg12", "mains")):
                 expect(page.locator(f'.signal-row[data-name="{name}"] .flag')).to_have_text(
                     flag, timeout=30_000)
-            page.wait_for_timeout(1500)  # a few more windows
+            # a whole new window (WINDOW_BINS level updates, 1 s) judged after the three flags
+            # showed: no other channel is flagged on it either
+            seq = api.get("/api/signals").json()["seq"]
+            page.wait_for_function(
+                "n => (window.handtuneSignals.levels || {}).seq >= n",
+                arg=seq + WINDOW_BINS, timeout=10_000)
             flagged = page.eval_on_selector_all(
                 ".signal-row.flagged", "rows => rows.map(r => r.dataset.name)")
             assert sorted(flagged) == ["emg12", "emg3", "emg7"]
@@ -104,7 +140,10 @@ def test_signals_record_and_the_participant_page(browser, live_server, api):  # 
             page.check('.signal-row[data-name="emg5"] input[aria-label="trace emg5"]')
             page.check('.signal-row[data-name="neural1"] input[aria-label="trace neural1"]')
             page.wait_for_selector("#signals-traces .scatterlayer .trace")
-            page.wait_for_timeout(800)
+            # both traces drawn (an envelope of two lines each), not only the first one's
+            page.wait_for_function(
+                "() => (document.getElementById('signals-traces').data || []).length === 4",
+                timeout=10_000)
             screenshot(page, "signals", docs=True, full_page=True)
             assert [c["name"] for c in api.get("/api/signals").json()["channels"]
                     if c["excluded"]] == ["emg3"]
@@ -114,45 +153,63 @@ def test_signals_record_and_the_participant_page(browser, live_server, api):  # 
             expect(page.locator("#view-record")).to_be_visible()
             expect(page.locator("#record-excluded")).to_contain_text("emg3")
             page.fill("#record-participant", "demo participant")
-            page.fill("#record-trials", "4")
+            # a short cue (the server takes rest >= 0.3 s, ramp >= 0.1 s: RecordRequest); the
+            # 1 s hold leaves the page's polls (every 0.5 s) a whole hold to show
+            page.fill("#record-trials", "2")
             page.fill("#record-hold", "1")
-            page.fill("#record-rest", "1")
+            page.fill("#record-rest", "0.5")
+            page.fill("#record-ramp", "0.3")
             boxes = page.locator('#record-movements input[type="checkbox"]')
             for i in range(3, 13):  # three movements
                 boxes.nth(i).uncheck()
-            page.fill("#record-notes", "demo: three movements, four trials each")
+            page.fill("#record-notes", "demo: three movements, two trials each")
             page.click("#record-start")
             expect(page.locator("#record-run")).to_be_visible()
-            expect(page.locator("#record-trial-text")).to_contain_text("trial 2 of 12",
-                                                                       timeout=60_000)
-            frame = page.frame_locator("#viewer-frame")
-            expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
-            expect(page.locator("#record-phase")).to_have_text("hold", timeout=30_000)
-            page.wait_for_timeout(300)
-            screenshot(page, "record", docs=True)
-
-            # -- the participant's page, a click away (on a second screen) ------------------------
+            # the participant's page, a click away (on a second screen), opened as the recording
+            # starts: its hand loads while the first trial plays (it is checked below)
             with page.context.expect_page() as opened:
                 page.click("#record-patient-link")
             patient = opened.value
             patient.set_viewport_size({"width": 1280, "height": 800})
+            patient.wait_for_selector("#patient-phase", state="attached")
+            patient.evaluate(WATCH_PHASES)
+            expect(page.locator("#record-trial-text")).to_contain_text("trial 2 of 6",
+                                                                       timeout=60_000)
+            frame = page.frame_locator("#viewer-frame")
+            expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
+            expect(page.locator("#record-phase")).to_have_text("hold", timeout=30_000)
+            # the hand at its hold pose: two more frames drawn
+            wait_viewer_frames(page.locator("#viewer-frame"), 2, from_now=True)
+            screenshot(page, "record", docs=True)
+
+            # -- the participant's page: the trial, the hand and what to do --------------------
             expect(patient.locator("#patient-hand")).to_be_visible(timeout=30_000)
             expect(patient.frame_locator("#patient-hand").locator("canvas").first
                    ).to_be_visible(timeout=30_000)
-            expect(patient.locator("#patient-trial")).to_contain_text("of 12", timeout=30_000)
-            patient.wait_for_timeout(2500)  # the viewer's first frames after connecting
-            expect(patient.locator("#patient-phase")).to_have_text("move", timeout=30_000)
-            assert patient.locator("#patient-movement").text_content().strip()
+            expect(patient.locator("#patient-trial")).to_contain_text("of 6", timeout=30_000)
+            # the viewer's first frames after connecting (a second's worth at its software pace)
+            wait_viewer_frames(patient.locator("#patient-hand"), 12)
+            # it said "move", naming the movement (see WATCH_PHASES)
+            _, movement = patient.wait_for_function(
+                """() => window.phasesShown.find(([phase]) => phase === "move")""",
+                timeout=30_000).json_value()
+            assert movement.strip()
             screenshot(patient, "patient", docs=True)
 
             expect(page.locator("#record-done")).to_be_visible(timeout=120_000)
             expect(page.locator("#record-done-text")).to_contain_text("Stored as session")
             expect(patient.locator("#patient-trial")).to_contain_text("thank you")
             session_id = page.evaluate("window.handtuneRecord.sessionId")
-            meta = api.get(f"/api/sessions/{session_id}").json()["meta"]
+            stored = api.get(f"/api/sessions/{session_id}").json()
+            meta = stored["meta"]
+            # the cue typed in the form, whole: 3 x 2 trials of 15 frames at rest, 9 of ramp,
+            # 30 of hold and 9 of return, then a final rest of 15 (30 Hz)
+            cue = meta["settings"]
+            assert (cue["trials"], cue["rest_s"], cue["ramp_s"], cue["hold_s"]) == (2, 0.5, 0.3, 1)
+            assert stored["n_trials"] == 6 and stored["n_samples"] == 6 * (15 + 9 + 30 + 9) + 15
             assert meta["participant"] == "demo participant"
             assert meta["excluded_channels"] == ["emg3"] and meta["raw"]["kept"]
-            assert meta["notes"] == "demo: three movements, four trials each"
+            assert meta["notes"] == "demo: three movements, two trials each"
             page.click("#record-train")
             expect(page.locator("#view-train")).to_be_visible()
             assert page.input_value("#train-session") == session_id

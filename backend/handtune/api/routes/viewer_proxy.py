@@ -104,7 +104,7 @@ async def viewer_http(path: str, request: Request) -> Response:
 
 
 def with_pace(page: bytes) -> bytes:
-    """viser's page with the viewer's pace script (:func:`handtune.viewer.pace_script`: the
+    """viser's page with the viewer's pace script (:func:`handtune.viewer.pace.pace_script`: the
     hand's pace where WebGL is drawn in software) first in its ``<head>``."""
     head = page.lower().find(b"<head>")
     at = head + len(b"<head>") if head >= 0 else 0
