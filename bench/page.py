@@ -122,8 +122,10 @@ def measure(browser, server, dof: str, hand: bool, trials: int) -> dict:
         seconds = time.monotonic() - started
         busy = page.evaluate("[window.__bench.longtask_ms, window.__bench.longtasks]")
         pace = None
-        if hand:  # what the viewer detected, and the frames it drew meanwhile
-            viewer = next(f for f in page.frames if "/viewer/" in f.url)
+        viewer = next((f for f in page.frames if "/viewer/" in f.url), None)
+        if hand and viewer.evaluate("Boolean(window.handtuneViewerPace)"):
+            # what the viewer detected, and the frames it drew meanwhile (a checkout from
+            # before the pace script has none)
             frames = viewer.evaluate("window.handtuneViewerPace.frames")
             time.sleep(2.0)
             pace = viewer.evaluate("window.handtuneViewerPace")
@@ -191,6 +193,9 @@ def main() -> None:
         f"{'long tasks (ms/s)':<22}{off['longtask_ms_per_s']:>16.0f}{on['longtask_ms_per_s']:>16.0f}"
     )
     pace = on["pace"]
+    if pace is None:
+        print("viewer: no pace script")
+        return
     print(
         f"viewer: WebGL renderer {pace['renderer']!r}, software: {pace['software']}, "
         f"cap {pace['fps']} fps, drew {pace['fps_drawn']:.1f} frames/s"
