@@ -18,6 +18,9 @@ from handtune.simulate import simulate_session
 
 HEAVY = ["/api/sessions/simulate", "/api/sessions/{session_id}/decoders",
          "/api/decoders/{decoder_id}/optimize", "/api/decoders/{decoder_id}/frontier"]
+# Every valid report request renders the whole PDF or HTML (~1.5 s): the coverage phase sends
+# each format and download value, and fuzzing adds 2 examples, not 8.
+REPORT = "GET /api/decoders/{decoder_id}/report"
 
 
 def _openapi() -> dict:
@@ -37,7 +40,9 @@ CONFIG = schemathesis.Config.from_dict({
     "checks": {"positive_data_acceptance": {
         "expected-statuses": ["2XX", 401, 404, 409, 412, 422, 428]}},
     "operations": [{"include-path": HEAVY, "include-method": "POST",
-                    "generation": {"mode": "negative", "max-examples": 4}}],
+                    "generation": {"mode": "negative", "max-examples": 4}},
+                   # include-name: method and path both (separate include-* keys match either)
+                   {"include-name": REPORT, "generation": {"max-examples": 2}}],
 })
 # The live helper's routes (/api/live, /api/viewer, /api/signals, /api/recordings) need the
 # live services; they are tested with those running, in tests/test_live_*.py and

@@ -84,14 +84,19 @@ def test_interleaved_order_is_rounds_of_every_movement():
 # -- the closed loop over LSL ---------------------------------------------------------------------
 def test_closed_loop_lsl_recording_trains_like_an_offline_session(tmp_path):
     """The participant follows the hand; the session's KF errors are within 25 % of an
-    offline simulated session of the same participant; features, cue and raw file exact."""
+    offline simulated session of the same participant; features, cue and raw file exact.
+
+    All 13 movements x 4 trials (2 train, 2 test each) with 0.3 s ramps, holds and rests:
+    1,881 frames. Over participant seeds 1-40 the larger of the two relative differences had
+    a median of 11 % and a 90th percentile of 21 %, 1 seed over 25 % (1 s holds and rests,
+    5,334 frames: 14 %, 23 %, 2 seeds over 25 %). Seed 1: 11 % intended, 3 % unintended."""
     viewer = CueViewer()
-    participant = LockStepParticipant(viewer, seed=1).start()
+    participant = LockStepParticipant(viewer, seed=1, neural_electrodes=4).start()
     svc = SignalService(viewer)
-    config = RecordingConfig(trials=4, hold_s=1.0, rest_s=1.0)
+    config = RecordingConfig(trials=4, hold_s=0.3, rest_s=0.3, ramp_s=0.3)
     try:
         ident, out = _record(svc, participant.spec, config, tmp_path)
-        state = _finish(svc, ident)
+        state = _finish(svc, ident, 300)
     finally:
         participant.stop()
         svc.shutdown()
@@ -119,8 +124,16 @@ def test_closed_loop_lsl_recording_trains_like_an_offline_session(tmp_path):
     assert np.array_equal(again.features[src], session.features)
     assert np.array_equal(again.kinematics[src], session.kinematics)
 
+    # the offline session has the same paradigm: the same cue, trial for trial
+    offline_session = simulate_session("amputee-emg", 1, trials=config.trials,
+                                       hold_s=config.hold_s, rest_s=config.rest_s,
+                                       ramp_s=config.ramp_s)
+    assert session.trial_movements == offline_session.trial_movements
+    assert np.array_equal(session.trial_bounds, offline_session.trial_bounds)
+    np.testing.assert_allclose(session.kinematics, offline_session.kinematics, rtol=0,
+                               atol=1e-12)
     recorded = _kf(session)
-    offline = _kf(simulate_session("amputee-emg", 1, trials=4, hold_s=1.0, rest_s=1.0))
+    offline = _kf(offline_session)
     print(f"KF intended / unintended RMSE: recorded {recorded[0]:.4f} / {recorded[1]:.4f}, "
           f"offline {offline[0]:.4f} / {offline[1]:.4f}")
     for got, want in zip(recorded, offline):
