@@ -116,7 +116,12 @@ class LockStepParticipant:
         chunk = self.raw.frame(self.follower.step(cue))
         for kind, x in chunk.items():
             n0 = sum(len(a) for a in self.sent[kind])
-            stamps = self.t0 + (n0 + np.arange(len(x))) / self.rates[kind]
+            # Both streams start at t0, but each inlet's clock correction moves them by a few
+            # µs: the neural stream's first stamp seen 17 µs (half a sample at 30 kHz) early
+            # made the receiver's alignment drop one neural sample, and frame 0, waited for
+            # in lock step, never completed. 0.1 ms later it stays the later stream.
+            lead = 1e-4 if kind == "neural" else 0.0
+            stamps = self.t0 + lead + (n0 + np.arange(len(x))) / self.rates[kind]
             self.outlets[kind].push_chunk(x, stamps.tolist())
             self.sent[kind].append(x)
         self.frames += 1

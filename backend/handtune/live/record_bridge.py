@@ -91,8 +91,10 @@ class RecordBridge:
             return {"kind": "simulator", "preset": preset, "seed": int(spec.get("seed") or 0),
                     "stream_seed": int(spec.get("stream_seed", 0)),
                     "reaction_ticks": spec.get("reaction_ticks"),
-                    "correction": float(spec.get("correction", 0.3)),
-                    "integral": float(spec.get("integral", 0.0))}
+                    # The cue is shown as the hand: no error to correct, so these only
+                    # describe the recording (null in a request: the plain loop's 0.3 and 0).
+                    "correction": float(_given(spec.get("correction"), 0.3)),
+                    "integral": float(_given(spec.get("integral"), 0.0))}
         if kind in ("lsl", "lsl-raw"):
             name, stream_type = spec.get("name"), spec.get("type")
             if (name is None) == (stream_type is None):
@@ -258,3 +260,7 @@ class RecordBridge:
         for path in stored.out.values():
             Path(path).unlink(missing_ok=True)
 
+
+def _given(value: Any, default: float) -> Any:
+    """``value``, or ``default`` where the request left it null."""
+    return default if value is None else value
