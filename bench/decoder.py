@@ -1,23 +1,33 @@
 """Decoder benchmark: Decoder.fit and its lag search, selection 720 -> 48, KF fit, batch decode,
-stepper latency, and the same fit + decode with Neural_Decoding's KalmanFilterDecoder on
-identical data (as a ratio).
+stepper latency, numba's compile and cache costs, and the KF fit + decode against
+Neural_Decoding's KalmanFilterDecoder on identical data, idle and with every core busy.
 
 Decoder.fit trains on the standard split's training half (split_trials(session, seed=0)),
 the figure of the goal (<= 300 ms); the parts are its own timings_ and the lag search timed
 alone on the same samples. The handtune fit + decode runs as Decoder.fit and decode run it,
 with one BLAS thread (handtune.decoder.threads); Neural_Decoding runs as it comes (BLAS at
-its default threads), and once more with one BLAS thread for comparison.
+its default threads), and once per condition with one BLAS thread for comparison.
 
-Run: .venv/bin/python bench/decoder.py   (a standard session: 13 movements x 4 trials)
+The ratio (issue 31: >= 100x idle, >= 40x with both cores busy, in 5 of 5 runs): 5 runs idle,
+then 5 runs while busy-loop processes (bench/load.py's busy_cores, one per core) keep every
+core busy; each run times Neural_Decoding and handtune best of 3, in this process.
+
+Run: .venv/bin/python bench/decoder.py [--runs 5] [--busy N]
+     (a standard session: 13 movements x 4 trials; about two minutes)
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
 import os
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -27,6 +37,21 @@ from handtune.decoder.lag import estimate_lag
 from handtune.decoder.threads import blas_threads
 from handtune.evaluate import split_trials
 from handtune.simulate import simulate_session
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from load import busy_cores
+
+IDLE_TARGET, BUSY_TARGET = 100.0, 40.0
+# A fresh process: numba's import, then the kernels compiled or loaded from NUMBA_CACHE_DIR.
+KERNEL_COST = """
+import time
+started = time.perf_counter()
+import numba
+imported = time.perf_counter()
+from handtune.decoder import kernels
+assert kernels.compiled() is not None
+print(imported - started, time.perf_counter() - imported)
+"""
 
 
 def best_of(fn, repeat=5):
@@ -38,7 +63,23 @@ def best_of(fn, repeat=5):
     return min(times), result
 
 
+def kernel_costs() -> tuple[float, float, float]:
+    """(numba import, compile from nothing, load from the cache) in seconds, each in a fresh
+    process with its own empty cache directory."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        runs = [subprocess.run([sys.executable, "-c", KERNEL_COST], env=env, check=True,
+                               capture_output=True, text=True).stdout.split()
+                for _ in range(2)]
+    return float(runs[1][0]), float(runs[0][1]), float(runs[1][1])
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=int, default=5, help="runs per condition (default 5)")
+    parser.add_argument("--busy", type=int, default=os.cpu_count() or 1,
+                        help="busy-loop processes in the busy runs (default: one per core)")
+    args = parser.parse_args()
     session = simulate_session(preset="amputee-emg", seed=0)
     print(f"session: {session.n_samples} samples x {session.n_channels} channels, "
           f"{session.n_trials} trials; load average {os.getloadavg()[0]:.1f} on "
@@ -77,10 +118,20 @@ def main() -> None:
         with blas_threads():  # as Decoder.fit and Decoder.decode run the filter
             return KalmanFilter().fit(kinematics, z, pairs).decode(z)
 
-    t_reference, _ = best_of(reference, repeat=2)
-    with threadpool_limits(1, user_api="blas"):
-        t_reference_1, _ = best_of(reference, repeat=2)
-    t_ours, _ = best_of(ours, repeat=3)
+    import_s, compile_s, load_s = kernel_costs()
+    ratios = {}
+    reference_1 = {}
+    for condition, busy in (("idle", 0), ("busy", args.busy)):
+        with busy_cores(busy):
+            runs = []
+            for _ in range(args.runs):
+                t_reference, _ = best_of(reference, repeat=3)
+                t_ours, _ = best_of(ours, repeat=3)
+                runs.append((t_reference, t_ours))
+            with threadpool_limits(1, user_api="blas"):
+                reference_1[condition] = best_of(reference, repeat=3)[0]
+            load = os.getloadavg()[0]  # the 1-minute average, after the runs
+        ratios[condition] = (runs, load)
 
     per_10k = 1e4 / len(z)
     timings = fitted.timings_
@@ -95,11 +146,23 @@ def main() -> None:
     print(f"batch decode per 10k:       {t_decode * per_10k * 1000:8.1f} ms  (target <= 50)")
     print(f"stepper latency:            mean {latencies.mean() * 1e6:.1f} us, "
           f"p99 {np.percentile(latencies, 99) * 1e6:.1f} us  (target <= 50)")
-    print(f"Neural_Decoding fit+decode: {t_reference * 1000:8.1f} ms  "
-          f"(one BLAS thread: {t_reference_1 * 1000:.1f} ms)")
-    print(f"handtune fit+decode:        {t_ours * 1000:8.1f} ms")
-    print(f"speed-up vs Neural_Decoding: {t_reference / t_ours:.1f}x  (target >= 20; "
-          f"{t_reference_1 / t_ours:.1f}x against it on one BLAS thread)")
+    print(f"numba kernels:              import {import_s * 1000:.0f} ms, compile "
+          f"{compile_s * 1000:.0f} ms (first run on a machine), load from the cache "
+          f"{load_s * 1000:.0f} ms (every later process)")
+    print("KF fit + decode against Neural_Decoding (best of 3 each, per run):")
+    for condition, target in (("idle", IDLE_TARGET), ("busy", BUSY_TARGET)):
+        runs, load = ratios[condition]
+        cores = "" if condition == "idle" else f", {args.busy} busy-loop processes"
+        print(f"  {condition} (load average {load:.1f}{cores}):")
+        for i, (t_reference, t_ours) in enumerate(runs, 1):
+            print(f"    run {i}: Neural_Decoding {t_reference * 1000:7.1f} ms, handtune "
+                  f"{t_ours * 1000:5.2f} ms: {t_reference / t_ours:6.1f}x")
+        met = sum(t_reference / t_ours >= target for t_reference, t_ours in runs)
+        worst = min(t_reference / t_ours for t_reference, t_ours in runs)
+        best_ours = min(t_ours for _, t_ours in runs)
+        print(f"  {condition}: {met} of {len(runs)} runs >= {target:.0f}x (lowest "
+              f"{worst:.1f}x); against Neural_Decoding on one BLAS thread "
+              f"({reference_1[condition] * 1000:.1f} ms) {reference_1[condition] / best_ours:.1f}x")
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import h5py
+import hostile_requests
 import numpy as np
 import psutil
 import scipy.io
@@ -357,8 +358,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-limit", action="store_true",
                         help="leave out the three 1 GiB-class cases (minutes of disk I/O)")
+    parser.add_argument("--only-requests", action="store_true",
+                        help="only the hostile requests (bodies, sign-in race), not the files")
     parser.add_argument("--out", default=None, help="also write the table to this file")
     args = parser.parse_args()
+    if args.only_requests:
+        requests_only(args.out)
+        return
     lines = [("| case | answer | time (s) | server peak RSS (MiB) | largest worker peak RSS "
               "(MiB) |"), "|---|---|---|---|---|"]
     root = Path(tempfile.mkdtemp(prefix="hostile-"))
@@ -449,12 +455,40 @@ def main() -> None:
                          time.perf_counter() - started, *again.peaks()))
         again.stop()
         lines.extend(full_disk(root, work))
+        lines += ["", *requests_table(root / "requests")]
     finally:
         shutil.rmtree(root, ignore_errors=True)
     table = "\n".join(lines)
     print("\n" + table)
     if args.out:
         Path(args.out).write_text(table + "\n")
+
+
+def requests_table(data: Path) -> list[str]:
+    """The cases of :mod:`hostile_requests`, on servers of their own."""
+    count = iter(range(1000))
+
+    def start() -> Server:
+        return Server(data / f"server{next(count)}")
+
+    rows = hostile_requests.body_cases(start)
+    server = start()
+    try:
+        rows += hostile_requests.sign_in_race(server)
+    finally:
+        server.stop()
+    return hostile_requests.table(rows)
+
+
+def requests_only(out: str | None) -> None:
+    root = Path(tempfile.mkdtemp(prefix="hostile-"))
+    try:
+        table = "\n".join(requests_table(root / "data"))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    print(table)
+    if out:
+        Path(out).write_text(table + "\n")
 
 
 def full_disk(root: Path, work: Path) -> list[str]:

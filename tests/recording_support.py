@@ -48,7 +48,12 @@ class LockStepParticipant:
 
     Args:
         on_frame: called with the frame index before that frame's samples are sent (a test
-            gives the clinician's commands there, at exact frames).
+            gives the clinician's commands there, at exact frames); returning ``"stop"`` ends
+            the lock step there (that frame is not sent).
+
+    The attacks of the source-check tests: ``nan_frames`` (frames sent as NaN), ``t0`` moved
+    on (a gap in the sender's timestamps), :meth:`kill` and :meth:`restart` (the outlets gone,
+    and back at another rate under the same name, type and source id).
     """
 
     def __init__(self, viewer: CueViewer, *, preset: str = "amputee-emg", seed: int = 1,
@@ -65,17 +70,47 @@ class LockStepParticipant:
         self.follower = CueFollower(self.participant, seed=0)
         self.stream_type = stream_type or f"handtune-test-{uuid.uuid4().hex[:8]}"
         self.rates = {"emg": emg_rate_hz, "neural": neural_rate_hz}
-        infos = lsl_stream_infos(self.raw, name=self.stream_type, stream_type=self.stream_type)
-        self.outlets = {info.name().rsplit("-", 1)[1]: pylsl.StreamOutlet(info, chunk_size=0,
-                                                                           max_buffered=60)
-                        for info in infos}
+        self.faults = faults
+        self.outlets: dict = {}
+        self._open_outlets()
         self.on_frame = on_frame
+        self.nan_frames: set[int] = set()
         self.t0 = pylsl.local_clock()
         self.sent: dict[str, list[np.ndarray]] = {k: [] for k in self.outlets}
         self.seen: list[np.ndarray] = []  # the cue seen before sending frame k
         self.frames = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    def _open_outlets(self) -> None:
+        import pylsl
+
+        # a source id of its own: liblsl re-connects an inlet by it (never to another test's)
+        infos = lsl_stream_infos(self.raw, name=self.stream_type, stream_type=self.stream_type,
+                                 source_id=self.stream_type)
+        self.outlets = {info.name().rsplit("-", 1)[1]: pylsl.StreamOutlet(info, chunk_size=0,
+                                                                           max_buffered=60)
+                        for info in infos}
+
+    def kill(self) -> None:
+        """The outlets gone (the sender crashed)."""
+        self.outlets = {}
+
+    def restart(self, emg_rate_hz: float) -> None:
+        """The outlets back under the same name, type and source id, the EMG at
+        ``emg_rate_hz``, timestamps from now on (the time away is a gap)."""
+        import pylsl
+
+        self.raw = RawParticipantStream(self.participant, emg_rate_hz=emg_rate_hz,
+                                        neural_rate_hz=self.rates["neural"],
+                                        neural_electrodes=self.raw.n_neural or None,
+                                        faults=self.faults)
+        # from now, and at least 1 s after the last stamp sent (lock step may run ahead)
+        last = max(self.t0 + sum(map(len, x)) / self.rates[k] for k, x in self.sent.items())
+        self.rates["emg"] = emg_rate_hz
+        self._open_outlets()
+        self.t0 = max(pylsl.local_clock(), last + 1.0)
+        self.sent = {k: [] for k in self.outlets}
 
     @property
     def spec(self) -> dict:
@@ -103,8 +138,8 @@ class LockStepParticipant:
                     return
             # handtune waits for this frame now: a command given here takes effect at it (the
             # call returns once applied, and the hand shows the cue the command made)
-            if self.on_frame is not None:
-                self.on_frame(self.frames)
+            if self.on_frame is not None and self.on_frame(self.frames) == "stop":
+                return
             with self.viewer.cond:
                 seen = self.viewer.shown
                 cue = self.viewer.cue.copy()
@@ -114,6 +149,8 @@ class LockStepParticipant:
         """One frame of raw samples made after seeing ``cue``."""
         self.seen.append(np.asarray(cue, dtype=np.float64))
         chunk = self.raw.frame(self.follower.step(cue))
+        if self.frames in self.nan_frames:
+            chunk = {kind: np.full_like(x, np.nan) for kind, x in chunk.items()}
         for kind, x in chunk.items():
             n0 = sum(len(a) for a in self.sent[kind])
             # Both streams start at t0, but each inlet's clock correction moves them by a few

@@ -180,9 +180,10 @@ def test_whole_flow(server, session_bytes):
     data = running.app.state.settings.data_dir
     assert list((data / "session_files").iterdir()) == []
     assert list((data / "decoder_files").iterdir()) == []
-    rows = c.get("/api/audit").json()  # the audit log stays, and the import is an event
+    rows = c.get("/api/audit").json()  # the audit log stays; the import and deletes are events
     assert [r["id"] for r in rows if r["kind"] == "param"] == [r["id"] for r in audit]
-    assert [r["path"] for r in rows if r["kind"] == "event"] == ["decoder.import"]
+    assert [r["path"] for r in rows if r["kind"] == "event"] == [
+        "session.add", "decoder.import", "decoder.delete", "decoder.delete", "session.delete"]
 
 
 def test_access_token_header_query_cookie(tmp_path):
@@ -252,7 +253,8 @@ def test_concurrent_patches_make_gapless_versions(server, session_bytes):
         assert all(a["new"] == b["old"] for a, b in itertools.pairwise(rows))  # no lost update
     final = {x["name"]: x["threshold"]["neg"] for x in c.get(base).json()["dofs"]}
     assert final["thumb_flex"] == [a for a in audit if a["path"].startswith("thumb")][-1]["new"]
-    assert c.get("/api/audit/verify").json() == {"ok": True, "rows": 100, "first_bad": None}
+    # the 100 leaves and the upload's session.add event
+    assert c.get("/api/audit/verify").json() == {"ok": True, "rows": 101, "first_bad": None}
 
 
 def test_restart_sees_everything(tmp_path, session_bytes):

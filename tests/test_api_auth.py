@@ -79,7 +79,8 @@ def test_first_start_makes_admin_whose_token_is_the_printed_one(env):
     admin, running = env["admin"], env["running"]
     assert admin.get("/api/auth/me").json() == {
         "username": "admin", "role": "admin", "via": "token", "password_set": False,
-        "idle_timeout_s": 900.0, "idle_left_s": None, "session_max_s": 43200.0}
+        "idle_timeout_s": 900.0, "idle_left_s": None, "session_max_s": 43200.0,
+        "refused": {}}
     users = {u["username"]: u for u in admin.get("/api/users").json()}
     assert users["admin"]["role"] == "admin" and users["admin"]["password_set"] is False
     assert (env["data"] / "token").read_text().strip() == running.token

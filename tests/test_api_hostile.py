@@ -622,7 +622,8 @@ def test_a_tampered_trail_locks_parameters_until_an_admin_acknowledges(tmp_path)
         status = c.get("/api/audit/status").json()
         assert status["state"] == "locked"
         assert [p["key"] for p in status["problems"]] == [f"version:{did}/2:edited"]
-        assert c.get("/api/audit/verify").json() == {"ok": False, "rows": 1, "first_bad": None}
+        # rows: the upload's session.add event and the threshold's leaf
+        assert c.get("/api/audit/verify").json() == {"ok": False, "rows": 2, "first_bad": None}
         r = c.patch(f"/api/decoders/{did}/params/thumb_flex", json={"threshold": {"pos": 0.4}})
         assert r.status_code == 423, r.text
         assert r.json()["error"] == "locked" and "/api/audit/acknowledge" in r.json()["detail"]

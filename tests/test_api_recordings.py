@@ -255,3 +255,48 @@ def test_lsl_raw_participant_follows_the_patient_feed_and_drives_the_loop(server
     finally:
         client.post("/api/live/stop")
         participant.stop()
+
+
+def test_source_checks_over_http(server):
+    """A 2 kHz stream given as 30 Hz frames is refused naming it; source_timeout_s is checked;
+    a replay that runs out pauses the recording with the reason, the monitor says no data,
+    resume is refused while no sample comes, cancel keeps nothing."""
+    pytest.importorskip("pylsl")
+    import pylsl
+
+    _, client = server
+    name = "raw-as-frames"
+    outlet = pylsl.StreamOutlet(pylsl.StreamInfo(name, name, 4, 2000.0, pylsl.cf_float32, name))
+    r = client.post("/api/recordings", json={"source": {"kind": "lsl", "name": name,
+                                                        "timeout_s": 5}, **SMALL})
+    del outlet
+    assert r.status_code == 422 and f"'{name}': nominal rate 2000 Hz" in r.json()["detail"]
+    r = client.post("/api/recordings", json={"source": SIMULATOR, **SMALL,
+                                             "source_timeout_s": 1})
+    assert r.status_code == 422 and "source_timeout_s" in r.text
+
+    # a short stored session (24 frames), replayed once in real time under a longer plan
+    r = client.post("/api/recordings", json={
+        "source": SIMULATOR, "movements": ["thumb_flex+"], "trials": 1, "hold_s": 0,
+        "rest_s": 0.3, "ramp_s": 0.1, "clock": "virtual"})
+    short = _until_done(client, r.json()["id"])["session"]
+    r = client.post("/api/recordings", json={
+        "source": {"kind": "replay", "session": short, "loop": False}, **SMALL,
+        "source_timeout_s": 30})
+    assert r.status_code == 202, r.text
+    ident = r.json()["id"]
+    assert wait_for(lambda: client.get(f"/api/recordings/{ident}").json()["reason"]
+                    is not None, 30)
+    state = client.get(f"/api/recordings/{ident}").json()
+    assert state["state"] == "running" and state["phase"] == "paused"
+    assert state["reason"]["check"] == "stall" and state["interruptions"] == 1
+    assert state["source_frames"] == 24 and state["trials_done"] == 0
+    assert state["resume_blocked"].startswith("no samples from the source")
+    signals = client.get("/api/signals").json()
+    assert signals["no_data"] and signals["problem"]["check"] == "stall"
+    assert {tuple(c["flags"]) for c in signals["channels"]} == {("no_data",)}
+    refused = client.post(f"/api/recordings/{ident}/resume")
+    assert refused.status_code == 409 and "cannot resume: no samples" in refused.text
+    cancelled = client.post(f"/api/recordings/{ident}/cancel").json()
+    assert cancelled["state"] == "cancelled" and cancelled["session"] is None
+    client.post("/api/signals/stop")

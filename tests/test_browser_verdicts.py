@@ -132,5 +132,5 @@ def test_the_task_result_has_statistics_verdicts_and_a_csv(browser, live_server,
         n_conditions = page.locator("#task-table tbody tr").count()
         assert n_conditions == 2 and n_trials == 16 * n_conditions  # the paper's 16, once each
         unstick(page)
-        screenshot(page.locator("#task-form"), "verdict-task", docs=True)
+        screenshot(page.locator("#task-results"), "verdict-task", docs=True)
         dashboard.check_no_errors()

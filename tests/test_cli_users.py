@@ -21,6 +21,7 @@ def run(capsys, monkeypatch, *argv: str, stdin: str = "") -> tuple[int, str, str
 
 def test_users_commands(tmp_path, capsys, monkeypatch):
     data = str(tmp_path / "data")
+    Store(data).close()  # a store, as `handtune serve` or `handtune demo` makes it
     assert run(capsys, monkeypatch, "users", "list", "--data-dir", data)[1] == (
         "no accounts yet (the first `handtune serve` makes admin)\n")
     code, out, _ = run(capsys, monkeypatch, "users", "add", "ana", "--role", "clinician",

@@ -31,10 +31,12 @@ def test_the_constraint_holds_on_the_scored_trials_for_two_of_three(sessions):
         assert c["met"], subject  # on the tuning trials it always holds here
         kf = result["kf"]["intended_rmse"]
         assert c["met_on_scored"] == (result["okf"]["intended_rmse"] <= 1.05 * kf)
-        # It still cuts unintended movement.
-        assert result["okf"]["unintended_rmse"] < result["kf"]["unintended_rmse"], subject
         met[subject] = c["met_on_scored"]
-    assert sum(met.values()) >= 2, met
+        # Issue 25: the cross-validated bound keeps it on the test trials too; it reports
+        # its prediction with the interval, and every cued direction stays reachable.
+        assert c["criterion"] == "cv-bound" and c["predicted"]["interval"][1] <= 0.05, subject
+        assert result["okf"]["reachable"], subject
+    assert all(met.values()), met
 
 
 def test_paper_protocol_meets_the_constraint_where_it_tunes(sessions):

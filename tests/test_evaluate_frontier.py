@@ -83,8 +83,12 @@ def test_frontier_defaults_progress_and_errors(setup):
         frontier(decoder, session, weights=(1.0, float("nan")))
 
 
-def test_refine_bisects_towards_a_point_that_beats_the_kf(setup):
-    session, decoder, test = setup
+def test_refine_bisects_towards_a_point_that_beats_the_kf():
+    # a session where both ends of the coarse grid lose to the KF on one RMSE each (on the
+    # shared one, every reachable low-weight point already beats the KF on both)
+    session = make_eval_session(n_dofs=3, reps=4, noise=1.5, seed=6, n_channels=20)
+    train, test = split_trials(session, seed=0)
+    decoder = Decoder(channels=12).fit(session, train)
     scorer = TrialScorer(decoder, session, test)
     coarse = frontier_points(scorer, weights=(0.05, 50.0))
     assert not any(p.beats_kf for p in coarse)  # one wins on unintended, the other on intended

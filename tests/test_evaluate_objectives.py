@@ -100,7 +100,8 @@ def test_tuned_stages_start_off_and_help_their_objective(scorer):
 
 @pytest.mark.parametrize("x", [0.0, 0.05])
 def test_constrained_optimiser_keeps_intended_within_the_bound(scorer, x):
-    result = optimize_constrained(scorer, x)
+    # Judged on the tuning trials alone (the cross-validated criterion: test_evaluate_reach).
+    result = optimize_constrained(scorer, x, criterion="tuning")
     kf = scorer.scores(scorer.kf_output()).intended_rmse
     c = result.constraint
     assert c["max_intended_increase"] == x and c["kf_intended_rmse"] == pytest.approx(kf)

@@ -14,6 +14,7 @@ from handtune.evaluate import (
     split_trials,
     trial_rmse,
 )
+from handtune.evaluate.reach import ReachWindows
 from handtune.evaluate.scoring import ColumnRecursion
 
 
@@ -123,12 +124,16 @@ def test_sequential_search_reaches_the_grid_minimum_of_each_step(trained):
     thresholds[0, 0] = result.thresholds[0, 0]
     found = _column_term(scorer, 0, thresholds, gains0)
     assert best_value - 1e-4 <= found <= best_value + 1e-4
+    reach = ReachWindows(scorer)  # the search's domain: gains that keep the cue reachable
     for d, j in [(0, 1), (1, 0), (2, 0)]:
         values = []
         for g in np.linspace(0.5, 3.0, 101):
             gains = result.gains.copy()
             gains[d, j] = g
-            values.append(_objective(scorer, result.thresholds, gains))
+            output = scorer.output(result.thresholds, gains)
+            if reach.reached(output)[d, j] >= reach.required[d, j] - 1e-6:
+                values.append(_objective(scorer, result.thresholds, gains))
+        assert values, (d, j)
         assert result.objective <= min(values) + 1e-3, (d, j)
         assert result.objective >= min(values) - 2e-3, (d, j)
 
@@ -168,8 +173,14 @@ def test_uniform_search_reaches_the_grid_minimum(trained):
     _, decoder, scorer = trained
     result = optimize_parameters(scorer, mode="uniform", xatol=1e-5)
     _, gains = default_parameters(decoder.cued_)
-    grid = [_objective(scorer, np.full((3, 2), t), gains) for t in np.linspace(0, 0.5, 501)]
-    assert result.objective <= min(grid) + 1e-5
+    reach = ReachWindows(scorer)  # the search's domain: thresholds that keep every cue reachable
+    grid = [_objective(scorer, np.full((3, 2), t), gains) for t in np.linspace(0, 0.5, 501)
+            if np.all(reach.reached(scorer.output(np.full((3, 2), t), gains))[decoder.cued_]
+                      >= reach.required[decoder.cued_] - 1e-6)]
+    if grid:
+        assert result.objective <= min(grid) + 1e-5
+    else:  # at the default gains a weak direction falls short even at t = 0: no dead zone,
+        assert np.all(result.thresholds == 0.0) and not result.reachable  # and it says so
     assert np.all(result.thresholds == result.thresholds[0, 0])
     np.testing.assert_array_equal(result.gains, gains)
 

@@ -114,7 +114,7 @@ def test_websocket_sends_well_formed_ticks(server):
     assert status["state"] == "running" and status["decoder"] == decoder
     assert status["ticks"]["count"] >= 20 and status["ticks"]["cost_mean_ms"] > 0
     assert status["faults"]["nonfinite_frames"] == 0 and status["last"]["seq"] >= seqs[-1]
-    stopped = client.post("/api/live/stop").json()
+    stopped = client.post("/api/live/stop", json={"wait": True}).json()
     assert stopped["state"] == "stopped" and stopped["last"]["command"] == [0.0] * 6
 
 

@@ -15,7 +15,7 @@ from handtune import services
 from handtune.errors import Refused
 from handtune.evaluate import fit_on_split
 from handtune.params import ParamsError, patched
-from handtune.store import Store
+from handtune.store import StaleVersion, Store
 from store_support import (
     add_session,
     decoder_fixture,  # noqa: F401 - a fixture
@@ -171,6 +171,43 @@ def test_apply_parameters_makes_an_optimiser_version_keeping_modes_and_switches(
     with pytest.raises(ParamsError, match=r"expected shape \(6, 2\)"):
         services.apply_parameters(store, did, thresholds[:5], gains[:5], actor="a", reason="r")
     assert store.params(did).version == 3  # refused: no version
+
+
+def test_apply_never_overwrites_a_value_changed_after_the_job_started(store, decoder):
+    did = store.add_decoder(decoder, {}, session_id=None)["id"]
+    job = store.create_job("optimize", did, {"params_version": 1})["id"]
+    store.finish_job(job, OPTIMISED)
+    assert services.job_base_version(store, job) == 1
+    store.update_params(did, lambda cur: patched(cur, "index_flex", {"gain": {"neg": 2.5}}, 0),
+                        actor="ana", source="page")  # version 2, while the job ran
+    thresholds, gains = np.array(OPTIMISED["thresholds"]), np.array(OPTIMISED["gains"])
+    with pytest.raises(services.ApplyConflict) as conflict:
+        services.apply_parameters(store, did, thresholds, gains, actor="bo", reason="r",
+                                  based_on=1, what=f"optimize job {job}")
+    assert (conflict.value.status, conflict.value.based_on, conflict.value.current) == (
+        409, 1, 2)
+    assert conflict.value.paths == ["index_flex.gain.neg"]
+    assert str(conflict.value).startswith(
+        f"params of decoder {did!r}: optimize job {job} started from parameter version 1; "
+        "version 2 changed index_flex.gain.neg since")
+    assert store.params(did).version == 2 and store.params(did).dofs[2].gain.neg == 2.5
+    # A later change the result does not touch (a mode) is no conflict, and it is kept.
+    store.update_params(did, lambda cur: patched(cur, "index_flex", {"gain": {"neg": 0.5}}, 0),
+                        actor="ana", source="page")  # back to what the result sets
+    store.update_params(did, lambda cur: patched(cur, "wrist_flex", {"mode": "velocity"}, 0),
+                        actor="ana", source="page")
+    new = services.apply_parameters(store, did, thresholds, gains, actor="bo", reason="r",
+                                    based_on=1)
+    assert new.version == 5 and new.dofs[4].mode == "velocity"
+    # With If-Match the caller has seen the current version: applied on top of it; stale: 412.
+    store.update_params(did, lambda cur: patched(cur, "thumb_flex", {"threshold": {"pos": 0.4}},
+                                                 0), actor="ana", source="page")
+    with pytest.raises(StaleVersion):
+        services.apply_parameters(store, did, thresholds, gains, actor="bo", reason="r",
+                                  based_on=1, expected_version=5)
+    new = services.apply_parameters(store, did, thresholds, gains, actor="bo", reason="r",
+                                    based_on=1, expected_version=6)
+    assert new.version == 7 and new.dofs[0].threshold.pos == 0.1
 
 
 # -- import_decoder -----------------------------------------------------------------------------

@@ -13,8 +13,10 @@ import pytest
 
 from handtune.errors import Refused
 from handtune.params import patched
-from handtune.store import Store
+from handtune.store import KeyLost, Store
 from handtune.store.audit import GENESIS, row_hash, verify_chain
+from handtune.store.datadir import adopt_new_key
+from handtune.store.seal_key import make_key
 from store_support import decoder_fixture, session_fixture  # noqa: F401 - fixtures
 
 
@@ -181,7 +183,10 @@ def test_deleting_through_the_store_is_not_a_problem(tmp_path, decoder):
     store.delete_decoder(ident)
     state = store.seals.check()
     assert state["ok"], state["problems"]
-    assert state["versions"] == 0 and state["audit_rows"] == 3  # the rows outlive it
+    # The rows outlive it, and its deletion is one more (naming the system: no account here).
+    assert state["versions"] == 0 and state["audit_rows"] == 4
+    assert [(r["path"], r["decoder"], r["actor"]) for r in store.audit(kind="event")] == [
+        ("decoder.delete", ident, "system")]
     store.close()
 
 
@@ -196,23 +201,35 @@ def test_the_key_lives_outside_the_database(tmp_path, decoder):
         path = tmp_path / "data" / name
         if path.exists():
             assert key.encode() not in path.read_bytes()
-    # Elsewhere, as a clinic may keep it: a store opened with the wrong one is locked.
+    # Elsewhere, as a clinic may keep it: a store opened with the wrong one is locked, one
+    # pointed at a key file that is not there is refused (a sealed database without its key).
     other = tmp_path / "vault" / "audit.key"
+    with pytest.raises(KeyLost, match="vault/audit.key is missing"):
+        Store(tmp_path / "data", audit_key_file=other)
+    make_key(other)
     store = Store(tmp_path / "data", audit_key_file=other)
     assert store.seals.state["state"] == "locked"
     assert [p["key"].split(":")[0] for p in store.seals.state["problems"]] == ["key"]
     store.close()
 
 
-def test_a_lost_key_locks_until_a_new_one_is_acknowledged(tmp_path, decoder):
+def test_a_lost_key_refuses_until_a_new_one_is_adopted(tmp_path, decoder):
     store, ident = _store_with_changes(tmp_path / "data", decoder)
     store.close()
     (tmp_path / "data" / "audit.key").unlink()
-    store = Store(tmp_path / "data")
-    assert _problems(store) == ["key:missing"]
+    with pytest.raises(KeyLost) as refused:  # naming both files and what to do
+        Store(tmp_path / "data")
+    assert str(tmp_path / "data" / "handtune.db") in str(refused.value)
+    assert str(tmp_path / "data" / "audit.key") in str(refused.value)
+    assert "handtune audit new-key" in str(refused.value)
     assert not (tmp_path / "data" / "audit.key").exists()  # never silently replaced
-    state = store.acknowledge_audit(actor="admin", reason="key lost with the old disk")
-    assert state["ok"] and (tmp_path / "data" / "audit.key").exists()
+    done = adopt_new_key(tmp_path / "data", by={"actor": "cli:ana", "source": "cli"},
+                         reason="key lost with the old disk")
+    assert done["acknowledged"] == ["key:missing"] and done["state"]["ok"]
+    store = Store(tmp_path / "data")
+    assert store.seals.state["ok"] and (tmp_path / "data" / "audit.key").exists()
+    assert [(e["path"], e["actor"], e["reason"]) for e in store.audit(kind="event")] == [
+        ("audit.new_key", "cli:ana", "key lost with the old disk")]
     _bump(store, ident, (0.7,))
     assert store.seals.check()["ok"]
     store.close()

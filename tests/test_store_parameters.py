@@ -53,7 +53,8 @@ def test_params_versions_audit_and_history(tmp_path, session, decoder):
     history = store.history(drow["id"])
     assert [h["version"] for h in history] == [1, 2]
     assert history[1]["reason"] == "too jumpy" and len(history[1]["changes"]) == 2
-    assert store.verify_audit() == {"ok": True, "rows": 2, "first_bad": None}
+    # The two leaves and the session's add event.
+    assert store.verify_audit() == {"ok": True, "rows": 3, "first_bad": None}
     store.close()
 
 

@@ -55,7 +55,12 @@ def test_not_found_and_delete_cascade(tmp_path, session, decoder):
     assert store.delete_session(srow["id"]) == [drow["id"]]
     assert store.list_decoders() == [] and store.list_sessions() == []
     assert list(store.session_dir.iterdir()) == [] and list(store.decoder_dir.iterdir()) == []
-    assert len(store.audit()) == 1  # the audit log outlives what it describes
+    # The audit log outlives what it describes; the store names the system when no account
+    # is given (the API passes the signed-in one).
+    assert [(r["path"], r["decoder"], r["actor"]) for r in store.audit()] == [
+        ("session.add", "", "system"), ("thumb_abd.mode", drow["id"], "a"),
+        ("decoder.delete", drow["id"], "system"), ("session.delete", "", "system")]
+    assert store.audit()[-1]["old"]["decoders"] == [drow["id"]]
     store.close()
 
 

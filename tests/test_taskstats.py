@@ -80,3 +80,32 @@ def test_offline_verdict_in_words():
     assert by["unintended_rmse"]["verdict"] == "about the same"  # within 5 %
     assert by["hold_s"]["verdict"] == "better" and "+0.42 s" in by["hold_s"]["text"]
     assert offline_verdict(None, cur, ref_name="a", cand_name="b")[0]["verdict"] == "not computed"
+
+
+def _holds(a: list[float], b: list[float]) -> dict:
+    trials = [{"condition": c, "intended_rmse": 0.2, "unintended_rmse": 0.05, "hold_s": h}
+              for c, holds in (("kf", a), ("current", b)) for h in holds]
+    return {"conditions": {"kf": {}, "current": {}}, "trials": trials}
+
+
+def test_equal_medians_with_a_significant_rank_test_say_what_the_data_show():
+    many = [0.0] * 11 + [0.3, 0.5, 0.4, 0.6, 0.35, 0.45, 0.5, 0.3, 0.4]
+    current = "a hold in 9 of 20 trials with the current parameters, in 0 of 20 with the plain KF"
+    kf = "a hold in 0 of 20 trials with the current parameters, in 9 of 20 with the plain KF"
+    for a, b, better, words in (([0.0] * 20, many, "current", current),
+                                (many, [0.0] * 20, "kf", kf)):
+        hold = next(v for v in task_statistics(_holds(a, b))["verdicts"]
+                    if v["metric"] == "hold_s")
+        assert hold["median_a"] == hold["median_b"] == 0.0 and hold["p_adjusted"] < 0.05
+        assert hold["significant"] and hold["better"] == better
+        assert hold["verdict"] == ("better" if better == "current" else "worse")
+        assert words in hold["text"] and "median 0.00 → 0.00 s" in hold["text"]
+
+
+def test_significant_exactly_when_better_or_worse():
+    for seed in range(6):
+        stats = task_statistics(_result({"kf": (0.3, 0.1, 0.2), "current": (0.29, 0.1, 0.22)},
+                                        n=12, noise=0.02, seed=seed))
+        for v in stats["verdicts"]:
+            assert v["significant"] == (v["verdict"] in ("better", "worse")), v
+            assert (v["better"] is None) == (v["verdict"] == "no clear difference"), v

@@ -16,18 +16,20 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .decoder import (
     DEFAULT_GAIN,
     DEFAULT_THRESHOLD,
-    Decoder,
     default_parameters,
     effective_gains,
 )
 from .decoder.stages import COMPETITION_MAX, LATCH_MAX
+
+if TYPE_CHECKING:  # only a type here; the parameter model imports with numpy alone
+    from .decoder import Decoder
 
 THRESHOLD_MAX = 0.95  # exclusive: (x - t)/(1 - t) needs t < 1; beyond 0.95 nothing ever moves
 GAIN_MAX = 10.0

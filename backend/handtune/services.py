@@ -16,7 +16,15 @@ import numpy as np
 
 from .decoder import Decoder
 from .errors import Refused
-from .params import ParamsError, ParamSet, defaults_for, from_arrays, params_from_dicts, with_arrays
+from .params import (
+    ParamsError,
+    ParamSet,
+    defaults_for,
+    diff,
+    from_arrays,
+    params_from_dicts,
+    with_arrays,
+)
 
 
 class Store(Protocol):  # what the services use of handtune.store.Store
@@ -110,18 +118,71 @@ def store_trained(store: Store, trained: Mapping[str, Any], *, session_id: str, 
 
 
 # -- parameters from the optimiser --------------------------------------------------------------
+class ApplyConflict(Refused):
+    """409: applying an optimiser's result would overwrite changes made after it started."""
+
+    def __init__(self, decoder_id: str, what: str, based_on: int, current: int,
+                 paths: list[str]):
+        shown = ", ".join(paths[:6]) + (f" and {len(paths) - 6} more" if len(paths) > 6 else "")
+        later = (f"version {current}" if current == based_on + 1
+                 else f"versions {based_on + 1} to {current}")
+        super().__init__(409, (
+            f"params of decoder {decoder_id!r}: {what} started from parameter version "
+            f"{based_on}; {later} changed {shown} since, which applying it would overwrite. "
+            f"Nothing was applied: optimise again from version {current}, or apply with "
+            f"If-Match: {current} to overwrite those changes"))
+        self.decoder_id, self.based_on, self.current, self.paths = (
+            decoder_id, based_on, current, paths)
+
+    def to_dict(self) -> dict[str, Any]:
+        """What a job's result shows of the conflict."""
+        return {"status": self.status, "detail": str(self), "based_on_version": self.based_on,
+                "current_version": self.current, "paths": self.paths}
+
+
 def apply_parameters(store: Store, decoder_id: str, thresholds: Any, gains: Any, *,
                      actor: str, reason: str, user: str | None = None,
                      note: str | None = None,
-                     stages: Mapping[str, Any] | None = None) -> ParamSet:
+                     stages: Mapping[str, Any] | None = None,
+                     based_on: int | None = None, expected_version: int | None = None,
+                     what: str = "the optimisation") -> ParamSet:
     """A new parameter version with these (D, 2) thresholds and gains (modes, switches and
     output stages kept, except the tuned ``stages``: ``{"latch": [...], "competition":
     [...]}``), audited as the optimiser's, in the name of the account ``user`` who applied
-    it."""
+    it.
+
+    ``based_on``: the version ``what`` (the optimisation) started from. A change made since
+    to a value the apply writes is never overwritten: :class:`ApplyConflict` (409) names the
+    versions and the values, and nothing is applied; changes to other values (a mode, a
+    switch) stay as they are. ``expected_version`` (an ``If-Match``) must be the current
+    version (else :class:`~handtune.store.StaleVersion`, 412); a caller that sends it has
+    seen that version, so the apply goes on top of it.
+    """
+    base = None
+    if based_on is not None and expected_version is None:
+        base = store.params(decoder_id, based_on)
+
+    def change(current: ParamSet) -> ParamSet:
+        proposed = with_arrays(current, thresholds, gains, stages)
+        if base is not None and current.version != base.version:
+            # In the write transaction: what changed since the start and would be rewritten.
+            since = {path for path, _, _ in diff(base, current)}
+            written = [path for path, _, _ in diff(current, proposed) if path in since]
+            if written:
+                raise ApplyConflict(decoder_id, what, base.version, current.version, written)
+        return proposed
+
     new, _ = store.update_params(
-        decoder_id, lambda current: with_arrays(current, thresholds, gains, stages),
+        decoder_id, change, expected_version=expected_version,
         actor=actor, source="optimiser", reason=reason, user=user, note=note)
     return new
+
+
+def job_base_version(store: Store, job_id: str) -> int | None:
+    """The parameter version an optimisation or frontier job started from (``params_version``
+    of its request), None for a job from before handtune recorded it."""
+    version = store.get_job(job_id)["request"].get("params_version")
+    return version if isinstance(version, int) and not isinstance(version, bool) else None
 
 
 def job_stages(store: Store, job_id: str, point: int | None) -> dict[str, Any] | None:

@@ -5,6 +5,7 @@
 
 import { get, post } from "./api.js";
 import { account } from "./auth.js";
+import { needs } from "./permissions.js";
 import { $, guarded, h } from "./ui.js";
 
 const POLL_MS = 30000;
@@ -38,7 +39,7 @@ async function render() {
     list, more,
   ];
   const me = account.me;
-  if (me && me.role === "admin" && status) {
+  if (me && status && !needs("POST /api/audit/acknowledge")) {
     const reason = h("input", { type: "text", id: "audit-ack-reason", maxlength: "500",
       placeholder: "what you found and did", "aria-label": "reason" });
     const button = h("button", { type: "button", id: "audit-ack", class: "small" }, "Acknowledge");

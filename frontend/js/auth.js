@@ -8,6 +8,7 @@
 // screen, and a sign-in after that reloads it afresh.
 
 import { configureSession, get, post } from "./api.js";
+import { setupPermissions } from "./permissions.js";
 import { $, clearError, h, showError } from "./ui.js";
 
 export const account = { me: null };
@@ -54,13 +55,8 @@ function renderAccount(me) {
     h("span", { class: "role" }, me.role),
   );
   $("#viewer-role").hidden = me.role !== "viewer";
-  if (me.role === "viewer") {
-    // Nothing a viewer could change stays operable: the server refuses it anyway (403).
-    for (const id of ["dof-rows", "history-table"]) {
-      const el = document.getElementById(id);
-      if (el) el.inert = true;
-    }
-  }
+  // What this role may not do is not offered, or shown read-only with the reason.
+  setupPermissions(me);
 }
 
 async function signIn(ev) {

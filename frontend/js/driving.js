@@ -6,7 +6,7 @@
 import { get, post } from "./api.js";
 import { on, selectDecoder, state } from "./state.js";
 import { decoderLabel } from "./train.js";
-import { $, guarded } from "./ui.js";
+import { $, guarded, versionWords } from "./ui.js";
 
 const POLL_MS = 1000;
 
@@ -29,7 +29,7 @@ function render() {
   $("#driving-resume").hidden = !(active && s.state === "fault");
   $("#driving-stop").hidden = !active;
   if (active) {
-    const who = `decoder ${nameOf(s.decoder)}, parameter version ${s.params_version ?? "?"}`;
+    const who = `decoder ${nameOf(s.decoder)}, parameter version ${versionWords(s.params_version)}`;
     $("#driving-text").textContent = s.state === "fault"
       ? `FAULT — the hand is held at rest: ${s.fault || "bad input"}. It stays at rest until you resume or stop. (${who})`
       : `The hand is driven by ${who}.`;

@@ -53,7 +53,8 @@ async function load() {
           h("td", {}, source, v.actor || first.actor ? h("span", { class: "muted small" }, ` (${v.actor ?? first.actor})`) : null),
           what,
           h("td", {}, isCurrent ? "" : h("button", {
-            type: "button", class: "secondary small needs-clinician", "aria-label": `Revert to version ${v.version}`,
+            type: "button", class: "secondary small", "aria-label": `Revert to version ${v.version}`,
+            dataset: { action: "POST /api/decoders/{}/params/revert" },
             onclick: (ev) => revert(v.version, ev.currentTarget),
           }, "Revert")));
       }),

@@ -9,7 +9,7 @@ import { askReason } from "./reason.js";
 import { state, on } from "./state.js";
 import { flushTraces, setupTraces } from "./traces.js";
 import { term } from "./words.js";
-import { $, clearError, fmt, guarded, h, showError } from "./ui.js";
+import { $, clearError, fmt, guarded, h, showError, versionWords } from "./ui.js";
 
 const WINDOW_S = 10;
 const FLUSH_MS = 150;
@@ -162,7 +162,7 @@ function renderStatus(s) {
   if (s) {
     if (s.decoder) facts.push(["Decoder", String(s.decoder)]);
     if (Number.isFinite(s.rate_hz)) facts.push(["Update rate (Hz)", fmt(s.rate_hz, 1)]);
-    if (s.params_version !== undefined && s.params_version !== null) facts.push([term("version", "Parameter version"), String(s.params_version)]);
+    if (s.params_version !== undefined && s.params_version !== null) facts.push([term("version", "Parameter version"), versionWords(s.params_version)]);
     if (s.error) facts.push(["Error", String(s.error)]);
     // GET /api/live: {state, source: {kind, ...}, ticks: {count, late, dropped, cost_mean_ms, ...}, faults}
     const stats = s.ticks && typeof s.ticks === "object" ? s.ticks : s.stats || {};

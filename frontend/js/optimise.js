@@ -53,7 +53,13 @@ function renderProposal() {
   const before = metricsOf(result, "before");
   const after = metricsOf(result, "after");
   const kf = metricsOf(result, "before", "kf");
-  const verdicts = before && after ? compare(before, after) : [];
+  // A proposal that leaves a cued movement out of reach is never better on intended movement.
+  const unreachable = (result.reach || []).filter((r) => !r.reachable);
+  const blocked = (list) => list.map((v) => (v.metric === "intended_rmse" && unreachable.length ? {
+    ...v, verdict: "worse",
+    text: `intended movement: ${unreachable.map((r) => `${dofLabel(r.dof).title} ${r.direction === "pos" ? "+" : "−"}`).join(", ")} cannot reach the cue (peak output ${unreachable.map((r) => fmt(r.peak_output, 2)).join(", ")})`,
+  } : v));
+  const verdicts = before && after ? blocked(compare(before, after)) : [];
   if (before || after) {
     for (const [key, title, digits, glossary] of [["intended_rmse", "Intended RMSE", 3, "intended"], ["unintended_rmse", "Unintended RMSE", 3, "unintended"], ["hold_s", "Hold (s)", 2, "hold"]]) {
       const v = verdicts.find((x) => x.metric === key);
@@ -81,7 +87,7 @@ function renderProposal() {
   // In words and colour: what the proposal does against what is in use, and against the KF.
   showVerdicts("optimise-verdict", [
     verdicts.length ? verdictBox("Proposed parameters against the parameters in use", verdicts, { id: "optimise-verdict-current" }) : null,
-    after && kf && kf !== before ? verdictBox("Proposed parameters against the plain KF", compare(kf, after), { id: "optimise-verdict-kf" }) : null,
+    after && kf && kf !== before ? verdictBox("Proposed parameters against the plain KF", blocked(compare(kf, after)), { id: "optimise-verdict-kf" }) : null,
   ]);
   const parts = [`${result.objective_kind || "pooled"} objective`, `intended weight ${fmt(result.intended_weight, 3)}`];
   const c = result.constraint;
@@ -90,6 +96,11 @@ function renderProposal() {
     parts.push(`${limit}: ${c.met ? "met" : "not met"} on the tuning trials (${fmt(100 * c.intended_change, 1)} %)` +
       (c.met_on_scored === undefined || c.intended_change_on_scored === null ? "" :
         `, ${c.met_on_scored ? "met" : "not met"} on the test trials (${fmt(100 * c.intended_change_on_scored, 1)} %)`));
+    const p = c.predicted;
+    if (p) parts.push(`predicted on new trials ${fmt(100 * p.intended_change, 1)} % (${Math.round(100 * p.level)} % interval ${fmt(100 * p.interval[0], 1)} to ${fmt(100 * p.interval[1], 1)} %, ${p.folds}-fold cross-validation)`);
+  }
+  for (const b of result.on_bounds || []) {
+    parts.push(`${dofLabel(b.dof).title} ${b.direction === "pos" ? "+" : "−"} ${b.parameter} ${fmt(b.value, 3)} on the search's ${b.bound} bound: ${b.effect}`);
   }
   $("#optimise-summary").textContent = parts.join("; ");
   const caption = $("#optimise-table caption");

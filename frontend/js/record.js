@@ -115,6 +115,14 @@ function renderRun(r) {
   $("#record-controls").hidden = !active;
   $("#record-pause").hidden = paused;
   $("#record-resume").hidden = !paused;
+  // Paused by the source checks: say why; resume waits until the source can be recorded from.
+  const reason = paused && r.reason ? r.reason : null;
+  $("#record-reason").hidden = !reason;
+  $("#record-reason").textContent = reason
+    ? `Paused by the source: ${reason.message}. The trial in progress was thrown away; redo the last kept trial, resume, or cancel.${r.resume_blocked ? ` Resume waits: ${r.resume_blocked}.` : ""}`
+    : "";
+  $("#record-resume").disabled = Boolean(paused && r.resume_blocked);
+  $("#record-resume").title = paused && r.resume_blocked ? `cannot resume: ${r.resume_blocked}` : "";
   $("#record-start").disabled = r.state === "running";
   const done = r.state === "done";
   $("#record-done").hidden = !done;

@@ -70,9 +70,9 @@ function renderTable() {
         "td",
         { class: "row-actions" },
         h("button", { type: "button", class: "secondary small", onclick: () => preview(s), "aria-label": `Preview session of ${f.participant}` }, "Preview"),
-        h("button", { type: "button", class: "small", onclick: () => trainFrom(s), "aria-label": `Train a decoder on the session of ${f.participant}` }, "Train…"),
-        h("button", { type: "button", class: "secondary small needs-clinician", onclick: () => editRow(s), "aria-label": `Edit participant and notes of session ${s.id}` }, "Edit"),
-        h("button", { type: "button", class: "danger small", onclick: (ev) => remove(s, ev.currentTarget), "aria-label": `Delete session of ${f.participant}` }, "Delete"),
+        h("button", { type: "button", class: "small", dataset: { action: "POST /api/sessions/{}/decoders" }, onclick: () => trainFrom(s), "aria-label": `Train a decoder on the session of ${f.participant}` }, "Train…"),
+        h("button", { type: "button", class: "secondary small", dataset: { action: "PATCH /api/sessions/{}" }, onclick: () => editRow(s), "aria-label": `Edit participant and notes of session ${s.id}` }, "Edit"),
+        h("button", { type: "button", class: "danger small", dataset: { action: "DELETE /api/sessions/{}" }, onclick: (ev) => remove(s, ev.currentTarget), "aria-label": `Delete session of ${f.participant}` }, "Delete"),
       ),
     );
     body.append(row);

@@ -18,6 +18,7 @@ const FLAG_TEXT = {
   saturated: "saturated: stuck at the amplifier's limits (clipping)",
   mains: "mains: 50/60 Hz hum dominates (check the reference and ground)",
   noisy: "noisy: broadband level far above the other channels (a poor contact?)",
+  no_data: "no data: the source has sent no sample for a second or more",
 };
 
 export const signals = {
@@ -89,6 +90,8 @@ function renderStatus(s) {
     const excluded = s.channels.filter((c) => c.excluded).length;
     summary.push(`${s.channels.length} channels`, s.settled ? `${flagged} flagged` : "settling…", `${excluded} excluded`);
   }
+  if (s && s.no_data) summary.push(`no data for ${fmt(s.last_sample_s, 1)} s`);
+  else if (s && s.problem && s.problem.check !== "stall") summary.push(s.problem.message);
   if (s && s.recording) summary.push(`recording ${s.recording}`);
   if (s && s.error) summary.push(`error: ${s.error}`);
   $("#signals-summary").textContent = summary.join(" · ");
@@ -114,7 +117,7 @@ function buildRows(channels) {
     const bar = h("span", { class: "level-fill" });
     const value = h("span", { class: "level-value num" }, "—");
     const flags = h("span", { class: "flags" });
-    const exclude = h("input", { type: "checkbox", role: "switch", "aria-label": `exclude ${c.name}`, class: "needs-clinician" });
+    const exclude = h("input", { type: "checkbox", role: "switch", "aria-label": `exclude ${c.name}`, dataset: { action: "POST /api/signals/exclude", what: `excluding ${c.name}` } });
     exclude.checked = c.excluded;
     exclude.addEventListener("change", () => guarded(exclude, "signals-error", async () => {
       renderStatus(await post("/api/signals/exclude", { channels: [c.name], excluded: exclude.checked }));

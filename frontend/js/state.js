@@ -9,6 +9,7 @@ export const state = {
   decoderId: null,
   decoder: null, // GET /api/decoders/{id}
   params: null, // GET /api/decoders/{id}/params: {version, dofs: [...]}
+  preview: null, // tune.js: the version shown with a gesture's values not yet stored
   view: null,
 };
 

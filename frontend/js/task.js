@@ -3,7 +3,7 @@
 
 import { get, post } from "./api.js";
 import { readField } from "./limits.js";
-import { sessionById, state } from "./state.js";
+import { on, sessionById, state } from "./state.js";
 import { $, fmt, guarded, h, progressLine, showError } from "./ui.js";
 import { compare, showVerdicts, verdictBox } from "./verdict.js";
 import { term } from "./words.js";
@@ -74,7 +74,21 @@ function renderScores(report) {
       h("td", { class: "num" }, fmt(m.hold_s, 2))));
   $("#task-table tbody").replaceChildren(...rows);
   table.hidden = rows.length === 0;
+  $("#task-which").textContent = `Task ${report.id}, finished ${report.finished ? new Date(report.finished).toLocaleString() : "now"}` +
+    `${report.clock === "virtual" ? " (simulated participant)" : ""}; ${report.n_trials ?? rows.length} trials.`;
+  $("#task-results").hidden = rows.length === 0;
   renderStatistics(report);
+}
+
+/** The decoder's last finished task (GET /api/decoders/{id}/tasks), so its verdict stays on
+ * the page after a reload, for every role; none: the results card is hidden. */
+async function showLastTask() {
+  const id = state.decoderId;
+  $("#task-results").hidden = true;
+  if (!id) return;
+  const tasks = await get(`/api/decoders/${encodeURIComponent(id)}/tasks`);
+  if (id !== state.decoderId || !Array.isArray(tasks) || !tasks.length) return;
+  renderScores(tasks[tasks.length - 1]);
 }
 
 const NAMES = { kf: "plain KF", mkf: "default MKF", current: "current parameters" };
@@ -118,15 +132,21 @@ function renderStatistics(report) {
 async function interpret(report) {
   const note = $("#task-interpretation");
   note.hidden = true;
+  delete note.dataset.state; // "clash" or "agrees" once the offline score has been compared
   const stats = report.result.statistics;
-  const inTask = (stats.verdicts || []).filter((v) => v.a === "kf" && v.b === "current" && v.significant);
-  if (!inTask.length || !report.decoder) return;
+  // The server's verdict, as the boxes above show it: "no clear difference" never clashes.
+  const inTask = (stats.verdicts || []).filter((v) => v.a === "kf" && v.b === "current" && (v.verdict === "better" || v.verdict === "worse"));
+  if (!inTask.length || !report.decoder) {
+    note.dataset.state = "agrees";
+    return;
+  }
   const offline = await get(`/api/decoders/${encodeURIComponent(report.decoder)}/evaluation?params=current&max_points=10`);
   const off = Object.fromEntries(compare(offline.kf, offline.current).map((v) => [v.metric, v]));
   const clash = inTask.filter((v) => {
     const o = off[v.metric];
     return o && (o.verdict === "better" || o.verdict === "worse") && o.verdict !== v.verdict;
   });
+  note.dataset.state = clash.length ? "clash" : "agrees";
   if (!clash.length) return;
   note.textContent = `The task disagrees with the offline score of the current parameters against the plain KF on ${clash.map((v) => `${off[v.metric].name} (offline ${off[v.metric].verdict}, in the task ${v.verdict})`).join("; ")}. ` +
     "Offline, recorded trials are replayed and the participant cannot react to the hand; in the task the participant sees the hand and corrects. " +
@@ -138,6 +158,7 @@ async function run(button) {
   const bar = progressLine("task");
   await guarded(button, "task-error", async () => {
     const body = readForm();
+    $("#task-results").hidden = true;
     $("#task-table").hidden = true;
     $("#task-stats").hidden = true;
     bar.show(0, "starting");
@@ -159,6 +180,7 @@ async function run(button) {
 }
 
 export function setupTask() {
+  on("decoder", () => showLastTask().catch((err) => showError("task-error", err)));
   $("#task-form").addEventListener("submit", (ev) => {
     ev.preventDefault();
     run($("#task-button")).catch((err) => showError("task-error", err));

@@ -36,6 +36,13 @@ function chartVisible() {
   return dock && getComputedStyle(dock).display !== "none";
 }
 
+/** The parameters the hand runs on: a gesture's values not yet stored (tune.js's preview of
+ * the version shown), else the version shown. */
+function shownParams() {
+  const p = state.preview;
+  return p && state.params && p.decoder === state.decoderId && p.version === state.params.version ? p : state.params;
+}
+
 /** Where the raw estimate must go before the DOF moves: [lower, upper] per DOF (null: none). */
 export function deadZones(params) {
   if (!params || !params.dofs) return [];
@@ -47,7 +54,7 @@ export function deadZones(params) {
 }
 
 function bandShapes(names) {
-  const zones = deadZones(state.params);
+  const zones = deadZones(shownParams());
   return names.map((_, d) => {
     const z = zones[d];
     if (!z) return null;
@@ -59,7 +66,7 @@ function bandShapes(names) {
 }
 
 function rowLabels(names) {
-  const zones = deadZones(state.params);
+  const zones = deadZones(shownParams());
   const title = (name) => dofLabel(name).title.split(" (")[0];
   return names.map((name, d) => {
     const z = zones[d];
@@ -193,4 +200,5 @@ export function setupTraces(live) {
     $("#traces-pause").addEventListener("click", () => setPaused(live, !live.paused));
   }
   on("params", () => updateBands(live));
+  on("preview", () => updateBands(live));
 }

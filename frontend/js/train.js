@@ -1,7 +1,7 @@
 // Train view: channels and seed, a training job with progress, the resulting decoder's lag and
 // selected channels by kind; export, import and delete of decoders.
 
-import { api, del, followJob, post } from "./api.js";
+import { api, del, followJob, get, post } from "./api.js";
 import { readField } from "./limits.js";
 import { askReason } from "./reason.js";
 import { sessionLabel } from "./sessions.js";
@@ -71,6 +71,35 @@ function renderDecoder() {
   list.replaceChildren(...rows.flatMap(([k, v]) => [h("dt", {}, k), h("dd", { dataset: { fact: k.toLowerCase().replace(/ /g, "-") } }, v)]));
   $("#decoder-export").href = `/api/decoders/${encodeURIComponent(d.id)}/export`;
   $("#decoder-export").setAttribute("download", `decoder-${d.id}.json`);
+  renderUnitLink();
+  renderExports(d.id);
+}
+
+/** The signed export of the version being tuned (GET /api/decoders/{id}/export?version=N). */
+function renderUnitLink() {
+  const d = state.decoder;
+  const version = (state.params && state.params.version) || (d && d.params_version);
+  const link = $("#decoder-unit");
+  link.hidden = !d || !version;
+  if (!d || !version) return;
+  link.href = `/api/decoders/${encodeURIComponent(d.id)}/export?version=${version}`;
+  link.setAttribute("download", `${d.id}-v${version}.unit.json`);
+  link.textContent = `Export v${version} signed for home`;
+}
+
+/** Which versions went home, when and by whom (GET /api/decoders/{id}/exports). */
+async function renderExports(id) {
+  let rows = [];
+  try {
+    rows = await get(`/api/decoders/${encodeURIComponent(id)}/exports`);
+  } catch {
+    rows = [];
+  }
+  if (!state.decoder || state.decoder.id !== id) return;
+  $("#decoder-exports").hidden = !rows.length;
+  $("#decoder-exports-list").replaceChildren(...rows.slice().reverse().map((e) => h("li", {
+    dataset: { version: String(e.version) },
+  }, `v${e.version} · ${fmtTime(e.time)} · by ${e.by} · key ${e.key_id} · sha256 ${String(e.sha256).slice(0, 12)}…`)));
 }
 
 function setupTrainForm() {
@@ -102,6 +131,12 @@ function setupTrainForm() {
 
 function setupDecoderActions() {
   $("#train-go-tune").addEventListener("click", () => { location.hash = "#tune"; });
+  $("#decoder-unit").addEventListener("click", () => {
+    // The browser downloads it; the export is then in the list (an audit row on the server).
+    const id = state.decoder && state.decoder.id;
+    if (id) setTimeout(() => renderExports(id), 1500);
+  });
+  on("params", () => renderUnitLink());
   $("#decoder-delete").addEventListener("click", async (ev) => {
     const d = state.decoder;
     if (!d) return;

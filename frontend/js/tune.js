@@ -1,18 +1,21 @@
 // Tune view: one row per DOF — threshold and gain per direction (range + number, labelled,
-// keyboard-operable), position/velocity mode, enable switch. Every change is a PATCH of that
-// DOF (debounced lightly, one request in flight per DOF, later edits merged), so the live hand
-// and traces show it on the next tick. Reset to defaults reverts to the trained version.
+// keyboard-operable), position/velocity mode, enable switch. One gesture is one version (issue
+// 27): every step of a drag, a burst of arrow-key presses or typing goes to the live loop at
+// once (POST …/params/{dof}/preview, nothing stored), so the hand and the traces follow each
+// step; the gesture is one PATCH of that DOF once it settles (SETTLE_MS quiet, the pointer let
+// go, the control left, Enter in the box). Reset to defaults reverts to the trained version.
 
 import { get, patch, post } from "./api.js";
 import { BOUNDS, DIRECTIONS, FIELDS, dofLabel } from "./dofs.js";
 import { describeLimit, limits, markField, parseNumber, withinLimit } from "./limits.js";
 import { NoReason, askReason, sessionReason, startEditing } from "./reason.js";
-import { state, on, decoderPath, setParams, reloadParams } from "./state.js";
+import { state, on, emit, decoderPath, setParams, reloadParams } from "./state.js";
 import { $, clearError, confirmAction, guarded, h, showError } from "./ui.js";
 
-const DEBOUNCE_MS = 120;
+const SETTLE_MS = 700; // quiet this long after the last step: the gesture is over
 
-/** Per DOF: {timer, pending: partial body, inflight: Promise|null} */
+/** Per DOF: {timer, pending: partial body, sent: the body of the PATCH on its way,
+ * inflight: Promise|null, previewing: Promise|null, again: another preview is due} */
 const queues = new Map();
 
 const controlId = (dof, field, dir, kind) => `${field}-${dof}-${dir}${kind === "number" ? "-number" : ""}`;
@@ -41,8 +44,14 @@ function parameterControl(dofName, field, dir) {
     number.value = Number(range.value).toFixed(b.digits);
     schedule(dofName, { [field]: { [dir]: Number(range.value) } });
   });
-  // Released (or stepped with the keyboard): send now, without waiting out the drag's debounce.
-  range.addEventListener("change", () => schedule(dofName, {}, 0));
+  // A drag ends when the pointer lets go: commit now. A key press also fires "change", but
+  // the next press may follow: that gesture ends after SETTLE_MS, or when the slider is left.
+  range.addEventListener("pointerdown", () => { range.dataset.dragging = "1"; });
+  range.addEventListener("change", () => {
+    if (range.dataset.dragging) schedule(dofName, {}, 0);
+    delete range.dataset.dragging;
+  });
+  range.addEventListener("blur", () => { if (queues.get(dofName)?.timer) schedule(dofName, {}, 0); });
   const errorId = `dof-${dofName}-error`;
   const limit = () => limits.params[field];
   number.addEventListener("input", () => {
@@ -162,17 +171,54 @@ function merge(into, partial) {
   return into;
 }
 
-/** Queue a partial change of one DOF; it is sent after ``delay`` ms of quiet (DEBOUNCE_MS
- * while a slider is dragged, 0 for a committed value). */
-function schedule(dofName, partial, delay = DEBOUNCE_MS) {
+/** Queue a partial change of one DOF: the hand takes it at once (a preview), and it is stored
+ * as a version after ``delay`` ms of quiet (SETTLE_MS within a gesture, 0 when it ended). */
+function schedule(dofName, partial, delay = SETTLE_MS) {
   let q = queues.get(dofName);
   if (!q) {
-    q = { timer: null, pending: {}, inflight: null };
+    q = { timer: null, pending: {}, sent: null, inflight: null, previewing: null, again: false };
     queues.set(dofName, q);
   }
   merge(q.pending, partial);
+  if (Object.keys(partial).length && delay > 0) preview(dofName);
   clearTimeout(q.timer);
   q.timer = setTimeout(() => { q.timer = null; flush(dofName); }, delay);
+}
+
+/** What the DOF will be once its edits are stored (the stored values, then the PATCH on its
+ * way, then the edits waiting), for the preview and the traces' dead-zone bands. */
+function unsaved(dofName) {
+  const q = queues.get(dofName);
+  return merge(merge({}, (q && q.sent) || {}), (q && q.pending) || {});
+}
+
+function showPreview() {
+  if (!state.params) return;
+  const dofs = state.params.dofs.map((d) => {
+    const change = unsaved(d.name);
+    return Object.keys(change).length ? merge(merge({}, d), change) : d;
+  });
+  state.preview = { ...state.params, dofs, decoder: state.decoderId };
+  emit("preview", state.preview);
+}
+
+/** Send the DOF's unsaved values to the live loop now, one request at a time per DOF (the
+ * latest values go when the one on its way has answered). */
+function preview(dofName) {
+  const q = queues.get(dofName);
+  showPreview();
+  if (q.previewing) {
+    q.again = true;
+    return;
+  }
+  q.again = false;
+  const decoder = state.decoderId;
+  q.previewing = post(decoderPath(`/params/${encodeURIComponent(dofName)}/preview`), unsaved(dofName))
+    .catch((err) => { if (decoder === state.decoderId) showError(`dof-${dofName}-error`, err); })
+    .finally(() => {
+      q.previewing = null;
+      if (q.again && decoder === state.decoderId) preview(dofName);
+    });
 }
 
 async function flush(dofName) {
@@ -180,12 +226,13 @@ async function flush(dofName) {
   if (!q || q.inflight || !Object.keys(q.pending).length) return;
   const body = q.pending;
   q.pending = {};
+  q.sent = body;
   const decoder = state.decoderId;
   const errorId = `dof-${dofName}-error`;
   const path = decoderPath(`/params/${encodeURIComponent(dofName)}`);
   // Every PATCH carries this editing session's reason (the prefilled field, issue 15).
-  q.inflight = sessionReason(decoder)
-    .then((reason) => {
+  q.inflight = Promise.all([q.previewing, sessionReason(decoder)])
+    .then(([, reason]) => {
       if (!reason) throw new NoReason();
       return patch(path, { ...body, reason });
     })
@@ -201,11 +248,18 @@ async function flush(dofName) {
     })
     .catch(async (err) => {
       showError(errorId, err);
-      // Show what the server holds again: the edit did not take.
-      if (decoder === state.decoderId) await reloadParams("error").catch(() => {});
+      // Show what the server holds again, and drive the hand with it: the edit did not take.
+      if (decoder !== state.decoderId) return;
+      q.sent = null;
+      if (!Object.keys(q.pending).length) {
+        await post(decoderPath(`/params/${encodeURIComponent(dofName)}/preview`), {}).catch(() => {});
+      }
+      await reloadParams("error").catch(() => {});
     })
     .finally(() => {
       q.inflight = null;
+      q.sent = null;
+      if (decoder === state.decoderId) showPreview();
       if (Object.keys(q.pending).length) flush(dofName);
       else if (state.params) {
         const dof = state.params.dofs.find((d) => d.name === dofName);
@@ -217,9 +271,9 @@ async function flush(dofName) {
 /** Resolve when no DOF has an edit waiting or on its way (for tests and before a PUT). */
 export async function settled() {
   for (;;) {
-    const busy = [...queues.values()].filter((q) => q.timer || q.inflight || Object.keys(q.pending).length);
+    const busy = [...queues.values()].filter((q) => q.timer || q.inflight || q.previewing || Object.keys(q.pending).length);
     if (!busy.length) return;
-    await Promise.all(busy.map((q) => q.inflight || new Promise((r) => setTimeout(r, DEBOUNCE_MS))));
+    await Promise.all(busy.map((q) => q.inflight || q.previewing || new Promise((r) => setTimeout(r, 50))));
   }
 }
 

@@ -122,3 +122,10 @@ export function debounce(fn, ms) {
     timer = setTimeout(() => fn(...args), ms);
   };
 }
+
+/** The loop's parameter version in words: 7, or "7 with a change not yet stored" for the
+ * preview of a gesture (POST …/params/{dof}/preview labels it "preview of 7"). */
+export function versionWords(version) {
+  const preview = /^preview of (\d+)$/.exec(String(version ?? ""));
+  return preview ? `${preview[1]} with a change not yet stored` : String(version ?? "?");
+}

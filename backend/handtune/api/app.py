@@ -35,11 +35,13 @@ from .routes import (
     auth,
     decoders,
     evaluation,
+    exports,
     health,
     jobs,
     limits,
     live,
     params,
+    preview,
     recordings,
     report,
     sessions,
@@ -183,8 +185,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # viewer: GET (and the live WebSocket); clinician: every change, job, upload, live start.
     secured = [Depends(bearer), Depends(by_method(read="viewer", write="clinician"))]
     # params first: the router is scanned in order, and a slider's PATCH is the hot path.
-    for module in (params, jobs, sessions, decoders, evaluation, audit, limits, live, viewer,
-                   report, signals, recordings):
+    for module in (params, preview, jobs, sessions, decoders, evaluation, audit, limits, live,
+                   viewer, report, signals, recordings, exports):
         app.include_router(module.router, dependencies=secured)
     app.include_router(recordings.pages)  # /patient: a static page, its data behind sign-in
     app.include_router(auth.router, dependencies=[Depends(bearer)])  # one's own account

@@ -44,6 +44,7 @@ from starlette.responses import RedirectResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .access import PRINCIPAL, AccessControl, Principal
+from .bodies import unread_body_headers
 from .errors import error_response
 
 COOKIE = "handtune_token"
@@ -262,6 +263,7 @@ class TokenMiddleware:
                 detail = f"{path}: {why}"
             response = error_response(401, detail, headers={"WWW-Authenticate": "Bearer"})
             response.raw_headers.extend(clearing)
+            response.raw_headers.extend(unread_body_headers(scope))  # never read a stranger's
             await response(scope, receive, send)
             return
         scope[PRINCIPAL] = principal
@@ -332,6 +334,7 @@ async def _refuse_cross_origin(scope: Scope, receive: Receive, send: Send,
         "from the dashboard's own origin (scripts: send 'Authorization: Bearer "
         "<token>')",
     )
+    response.raw_headers.extend(unread_body_headers(scope))
     await response(scope, receive, send)
 
 

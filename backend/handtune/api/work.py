@@ -290,6 +290,7 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
         "stages": tuned.stages,
         "constraint": constraint,
         "okf": {"intended_weight": float(result.intended_weight), "constraint": constraint},
+        "reach": tuned.reach, "reachable": tuned.reachable, "on_bounds": tuned.on_bounds,
         **extra,
     }
 

@@ -18,6 +18,7 @@ from ..errors import Refused
 from ..session import SessionError
 from .audit import add_audit_parser
 from .common import CommandError
+from .exports import add_exports_parser
 from .server import add_demo_parser, add_serve_parser
 from .sessions import (
     add_features_parser,
@@ -63,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_features_parser,
         add_import_parser,
         add_users_parser,
+        add_exports_parser,
     ):
         add(commands)
     return parser
@@ -75,6 +77,15 @@ def main(argv: list[str] | None = None) -> int:
         status = args.func(args)
     except (SessionError, CommandError, UsersError, Refused, ValueError,
             OSError) as exc:  # OSError: files
+        print(f"handtune: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        # A data directory the store refused; imported here, as a command that uses the store
+        # has imported it already (building the parser must not).
+        from ..store.errors import StoreError
+
+        if not isinstance(exc, StoreError):
+            raise
         print(f"handtune: error: {exc}", file=sys.stderr)
         return 2
     return status if isinstance(status, int) else 0

@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .common import CommandError, _score_table
+from .common import CommandError, _score_table, add_data_dir, by_cli
+from .common import data_dir as resolve_data_dir
 
 
 def _cmd_serve(args: argparse.Namespace) -> None:
@@ -19,9 +20,10 @@ def _cmd_serve(args: argparse.Namespace) -> None:
     from ..api.auth import load_or_create_token
     from ..api.server import page_url, redact_access_log
 
-    data_dir = Path(args.data_dir)
+    data_dir = resolve_data_dir(args)
     # A taken port is said before anything is printed or written, in one line with the option.
     from ..api.server import port_problem
+    from ..store.datadir import check_data_dir
 
     problem = port_problem(args.host, args.port, "--port") or (
         port_problem(args.host, args.viser_port, "--viser-port") if args.viser_port else None)
@@ -31,6 +33,9 @@ def _cmd_serve(args: argparse.Namespace) -> None:
         from ..store.seals import KEY_ENV
 
         os.environ[KEY_ENV] = str(Path(args.audit_key).resolve())
+    # An audit key without its database is a lost store, not a first start: refused before the
+    # token or anything else is written (the sealed-database-without-key case in _first_start).
+    check_data_dir(data_dir, create=True)
     token = _first_start(data_dir, load_or_create_token(data_dir))
     settings = Settings(
         data_dir=data_dir, host=args.host, port=args.port, viser_port=args.viser_port,
@@ -52,10 +57,10 @@ def _first_start(data_dir: Path, token: str) -> str:
     """The first admin and its printed token (handtune.api.firststart), before printing."""
     from ..api.firststart import ensure_admin
     from ..store.audit import AuditLog
-    from ..store.db import Database
+    from ..store.datadir import open_database
     from ..store.users import UserRepository
 
-    db = Database(data_dir)
+    db = open_database(data_dir, create=True)
     try:
         return ensure_admin(UserRepository(db, AuditLog(db)), token, data_dir)
     finally:
@@ -77,12 +82,12 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         session.meta["participant"] = args.participant
     # Trained before anything is stored: a session that cannot train leaves the store alone.
     trained = services.train(session, channels=args.channels, seed=0, protocol="paper")
-    store = Store(args.data_dir)
+    store = Store(resolve_data_dir(args))  # the demo may make the store (make demo first)
     try:
         tmp = store.tmp_path(".npz")
         session.save(tmp)
         row = store.add_session(tmp, session_summary(session), original_name=None,
-                                source="demo", session=session)
+                                source="demo", session=session, by=by_cli())
         decoder = services.store_trained(store, trained, session_id=row["id"], actor="demo",
                                          source="cli")
         model = store.decoder_model(decoder["id"])
@@ -91,11 +96,12 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     scores = evaluate_decoder(model, session, traces=False)
     print(f"stored session {row['id']} ({row.get('participant') or args.preset}, "
           f"{row['n_trials']} trials) and decoder {decoder['id']} (lag {decoder['lag_samples']} "
-          f"samples, {decoder['channels']} channels) in {Path(args.data_dir)} "
+          f"samples, {decoder['channels']} channels) in {resolve_data_dir(args)} "
           f"in {time.perf_counter() - started:.1f} s")
     print(f"test trials ({len(scores['trials'])}):")
     print("\n".join(_score_table([("plain KF", scores["kf"]), ("default MKF", scores["mkf"])])))
-    print(f"open it: handtune serve --data-dir {args.data_dir} (Sessions and Tune show both)")
+    print(f"open it: handtune serve --data-dir {resolve_data_dir(args)} (Sessions and Tune "
+          "show both)")
 
 
 def add_serve_parser(commands: Any) -> None:
@@ -104,8 +110,7 @@ def add_serve_parser(commands: Any) -> None:
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--viser-port", type=int, default=8080, help="the 3D hand viewer's port")
-    p.add_argument("--data-dir", default="sessions", metavar="DIR",
-                   help="database, token, sessions and decoders (default: sessions/)")
+    add_data_dir(p, "database, token, sessions and decoders; made on a first start")
     p.add_argument("--demo", action="store_true",
                    help="on a first start, simulate a participant and train a decoder")
     p.add_argument("--audit-key", default=None, metavar="FILE",
@@ -118,8 +123,7 @@ def add_demo_parser(commands: Any) -> None:
     """Register ``handtune demo``."""
     p = commands.add_parser("demo", help="simulate a participant and train a decoder into "
                                          "the dashboard's store")
-    p.add_argument("--data-dir", default="sessions", metavar="DIR",
-                   help="the store `handtune serve` uses (default: sessions/)")
+    add_data_dir(p, "the store `handtune serve` uses (made when there is none)")
     p.add_argument("--preset", default="amputee-emg",
                    choices=["amputee-emg", "amputee-neural", "intact-semg"])
     p.add_argument("--seed", type=int, default=0, help="which simulated participant")

@@ -1,6 +1,6 @@
 """``handtune users``: add, list, disable, enable and set passwords of accounts in a data
 directory (docs/security.md, "Accounts"). Works beside a running server: it notices within a
-second. Every change is an audit event with source ``cli`` and the operating-system user as
+second. A directory without a store is refused, and nothing is made (handtune.store.datadir). Every change is an audit event with source ``cli`` and the operating-system user as
 actor (no account signed in)."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ from __future__ import annotations
 import argparse
 import getpass
 import sys
-from pathlib import Path
 from typing import Any
 
 from ..errors import Refused
+from .common import add_data_dir, by_cli, data_dir
 
 ROLES = ("admin", "clinician", "viewer")
 
@@ -21,20 +21,23 @@ class UsersError(Exception):
 
 
 def _repository(args: argparse.Namespace) -> Any:
+    """The accounts of an existing store: a directory without one, a key without its
+    database or a sealed database without its key is refused before anything is made."""
     from ..store.audit import AuditLog
-    from ..store.db import Database
+    from ..store.datadir import open_database
+    from ..store.seals import Seals
     from ..store.users import UserRepository
 
-    db = Database(Path(args.data_dir))
-    return db, UserRepository(db, AuditLog(db))
+    db = open_database(data_dir(args), args.audit_key, create=False)
+    try:
+        return db, UserRepository(db, AuditLog(db, Seals(db, args.audit_key)))
+    except BaseException:
+        db.close()
+        raise
 
 
 def _by() -> dict[str, Any]:
-    try:
-        who = getpass.getuser()
-    except (KeyError, OSError):  # no user name in the environment (a container without passwd)
-        who = "unknown"
-    return {"actor": f"cli:{who}", "user": None, "source": "cli", "note": None}
+    return by_cli()
 
 
 def _password(args: argparse.Namespace, username: str) -> str:
@@ -123,8 +126,10 @@ def add_users_parser(commands: Any) -> None:
     actions = p.add_subparsers(dest="users_command", required=True, metavar="ACTION")
 
     def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--data-dir", default="sessions", metavar="DIR",
-                       help="the server's data directory (default: sessions/)")
+        add_data_dir(q, "the server's data directory, which must hold its store")
+        q.add_argument("--audit-key", default=None, metavar="FILE",
+                       help="the audit key file (default: $HANDTUNE_AUDIT_KEY_FILE or "
+                            "DIR/audit.key)")
 
     q = actions.add_parser("add", help="add an account")
     q.add_argument("name", metavar="NAME")

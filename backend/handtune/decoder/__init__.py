@@ -1,8 +1,9 @@
 """Channel selection, Kalman filter, output modification and the trained decoder."""
 
-from .kalman import KalmanFilter, KalmanStepper, fit_kalman, gain_sequence
-from .lag import estimate_lag
-from .model import Decoder, DecoderStepper, cued_directions, training_samples
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# Eager: numpy only, and ``modify`` must name the function, not its submodule.
 from .modify import (
     DEFAULT_GAIN,
     DEFAULT_THRESHOLD,
@@ -11,7 +12,33 @@ from .modify import (
     modify,
     state_bounds,
 )
-from .selection import select_channels
+
+# The rest loads on first use, so that the per-tick modules (``modify``, ``stages``,
+# ``kalman``'s stepper, ``step``) import with nothing but numpy: ``handtune.runtime`` runs a
+# decoder at home without scipy or threadpoolctl (training and batch decoding need them).
+_LAZY = {
+    "KalmanFilter": ".kalman", "KalmanStepper": ".kalman", "fit_kalman": ".kalman",
+    "gain_sequence": ".kalman", "estimate_lag": ".lag", "Decoder": ".model",
+    "cued_directions": ".model", "training_samples": ".model", "DecoderStepper": ".step",
+    "select_channels": ".selection",
+}
+
+if TYPE_CHECKING:
+    from .kalman import KalmanFilter, KalmanStepper, fit_kalman, gain_sequence
+    from .lag import estimate_lag
+    from .model import Decoder, cued_directions, training_samples
+    from .selection import select_channels
+    from .step import DecoderStepper
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "DEFAULT_GAIN",

@@ -4,19 +4,24 @@ state clipped to per-DOF bounds after every update (sec. 2.8).
 P, and so the Kalman gain K, never depends on the observations. The gain sequence from
 P0 = 0 is computed once, until it converges; decoding then runs the cheap recursion
 ``x_t = clip((I - K_t H) A x_{t-1} + K_t z_t)`` with K_t constant after convergence.
+
+Both recursions run compiled (:mod:`.kernels`, numba) where numba is installed, and as the
+numpy steps of :func:`covariance_gains` and :func:`stepwise_decode` otherwise; those two are
+also the references the compiled forms are tested against (tests/test_decoder_equivalence.py).
+This module imports numpy alone: the live stepper runs without scipy or numba.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.signal import lfilter
 
-# Converged decoding alternates linear runs (chunks of _FIRST_CHUNK.._MAX_CHUNK samples) with
-# clipped steps one by one (_FIRST_STEPS.._MAX_STEPS of them) where the state meets a bound.
-_FIRST_CHUNK, _MAX_CHUNK = 64, 4096
-_FIRST_STEPS, _MAX_STEPS = 4, 512
-_MAX_MODE_CONDITION = 1e6
+from . import kernels
+
+# Above this (an upper bound on cond(Q) from its Cholesky factor) the gains come from the
+# covariance form, whose k x k solve is as accurate as Q allows; below it the compiled D x D
+# form agrees with it to ~1e-13 (docs/design.md, "Kalman filter").
+_MAX_NOISE_CONDITION = 1e8
 GAIN_TOLERANCE = 1e-13  # relative change of K at which the gain sequence is taken as converged
 MAX_GAIN_STEPS = 5000
 
@@ -50,16 +55,19 @@ def fit_kalman(
         raise ValueError(f"pairs: expected shape ({n - 1},), got {pairs.shape}")
     if not np.all(np.isfinite(x)) or not np.all(np.isfinite(z)):
         raise ValueError("kinematics and features must be finite")
-    x1 = x[:-1][pairs].T  # (D, M1)
-    x2 = x[1:][pairs].T
-    m1 = x1.shape[1]
+    x1, x2 = x[:-1][pairs], x[1:][pairs]  # (M1, D)
+    m1 = len(x1)
     if m1 == 0 or n == 0:
         raise ValueError("no consecutive sample pairs to fit the state model")
-    a = x2 @ x1.T @ np.linalg.pinv(x1 @ x1.T)
-    w = (x2 @ x2.T - a @ x1 @ x2.T) / m1
-    xt, zt = x.T, z.T
-    h = zt @ xt.T @ np.linalg.pinv(xt @ xt.T)
-    q = (zt @ zt.T - h @ xt @ zt.T) / n
+    # W and Q as the covariances of the residuals: X2X2ᵀ - A X1X2ᵀ loses ~1e-12 of Q to
+    # cancellation (the decoded states moved by up to 9e-13 against a long-double fit); the
+    # residuals' products are exact to ~1e-14, for one (T, k) product more than Z Zᵀ.
+    a = (x2.T @ x1) @ np.linalg.pinv(x1.T @ x1)
+    r = x2 - x1 @ a.T
+    w = r.T @ r / m1
+    h = (z.T @ x) @ np.linalg.pinv(x.T @ x)
+    e = z - x @ h.T
+    q = e.T @ e / n
     return a, (w + w.T) / 2, h, (q + q.T) / 2
 
 
@@ -67,6 +75,57 @@ def gain_sequence(
     a: np.ndarray, w: np.ndarray, h: np.ndarray, q: np.ndarray
 ) -> np.ndarray:
     """Kalman gains K_1..K_n from P0 = 0 until K stops changing; K_n then holds for ever.
+
+    Returns:
+        (n, D, k) gains.
+    """
+    return gains_and_transitions(a, w, h, q)[0]
+
+
+def gains_and_transitions(
+    a: np.ndarray, w: np.ndarray, h: np.ndarray, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gain sequence of :func:`gain_sequence` and each step's transition (I - K_t H) A.
+
+    Compiled in the D-dimensional form of :func:`.kernels.gain_recursion` where numba runs
+    and Q is well conditioned; :func:`covariance_gains` otherwise.
+
+    Returns:
+        (n, D, k) gains and (n, D, D) transitions, C-contiguous.
+    """
+    a, w, h, q = (np.ascontiguousarray(m, dtype=np.float64) for m in (a, w, h, q))
+    compiled = kernels.compiled()
+    reduced = None if compiled is None else _reduced_observation(h, q)
+    if reduced is None:
+        gains = covariance_gains(a, w, h, q)
+        return gains, np.ascontiguousarray((np.eye(a.shape[0]) - gains @ h) @ a)
+    return compiled.gain_recursion(a, w, *reduced, GAIN_TOLERANCE, MAX_GAIN_STEPS)
+
+
+def _reduced_observation(h: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, B) of :func:`.kernels.gain_recursion`: Q = L Lᵀ, L⁻¹H = U R, B = Uᵀ L⁻¹; None when
+    Q is not positive definite or too ill-conditioned for its inverse factor."""
+    k = q.shape[0]
+    if k == 0 or not np.all(np.isfinite(q)) or not np.all(np.isfinite(h)):
+        return None
+    try:
+        lower = np.linalg.cholesky(q)
+    except np.linalg.LinAlgError:
+        return None
+    inverse = np.linalg.solve(lower, np.eye(k))  # L⁻¹
+    # cond(Q) = cond(L)² <= (||L||_F ||L⁻¹||_F)²
+    if not (np.linalg.norm(lower) * np.linalg.norm(inverse)) ** 2 <= _MAX_NOISE_CONDITION:
+        return None  # (NaN from an overflow too)
+    u, r = np.linalg.qr(inverse @ h)  # (k, m), (m, D), m = min(k, D)
+    return np.ascontiguousarray(r), np.ascontiguousarray(u.T @ inverse)
+
+
+def covariance_gains(
+    a: np.ndarray, w: np.ndarray, h: np.ndarray, q: np.ndarray
+) -> np.ndarray:
+    """The gain sequence in the covariance form of Wu et al. (2003), one numpy step per gain:
+    P⁻ = A P Aᵀ + W, K = P⁻Hᵀ(H P⁻Hᵀ + Q)⁻¹, P = (I - K H)P⁻, from P = 0 until K's largest
+    change is at most :data:`GAIN_TOLERANCE` of its largest entry (that K is not kept).
 
     Returns:
         (n, D, k) gains.
@@ -90,6 +149,20 @@ def gain_sequence(
             break
         gains.append(k)
     return np.asarray(gains)
+
+
+def stepwise_decode(
+    transitions: np.ndarray, drive: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
+    """The clipped recursion one numpy step per sample: x_t = clip(M_t x_{t-1} + drive_t,
+    lower, upper) from x_0 = 0, M_t = transitions[min(t, n - 1)]. (T, D) states."""
+    out = np.empty_like(drive)
+    x = np.zeros(drive.shape[1])
+    last = len(transitions) - 1
+    for t in range(len(drive)):
+        x = np.minimum(np.maximum(transitions[min(t, last)] @ x + drive[t], lower), upper)
+        out[t] = x
+    return out
 
 
 def _bounds(lower: ArrayLike, upper: ArrayLike, d: int) -> tuple[np.ndarray, np.ndarray]:
@@ -123,12 +196,9 @@ class KalmanFilter:
         return kf
 
     def _prepare(self) -> None:
-        self.__dict__.pop("modes_", None)
-        self.__dict__.pop("powers_", None)
-        self.gains_ = gain_sequence(self.A_, self.W_, self.H_, self.Q_)  # (n, D, k)
-        d = self.A_.shape[0]
-        # Transition of the recursion per gain step: (I - K H) A.
-        self.transitions_ = (np.eye(d) - self.gains_ @ self.H_) @ self.A_  # (n, D, D)
+        # (n, D, k) gains and the recursion's transition per gain step, (I - K H) A (n, D, D).
+        self.gains_, self.transitions_ = gains_and_transitions(self.A_, self.W_, self.H_,
+                                                               self.Q_)
 
     @property
     def n_dofs(self) -> int:
@@ -160,115 +230,15 @@ class KalmanFilter:
         z = np.asarray(features, dtype=np.float64)
         if z.ndim != 2 or z.shape[1] != self.n_features:
             raise ValueError(f"features: expected shape (T, {self.n_features}), got {z.shape}")
-        d = self.n_dofs
-        lo, hi = _bounds(lower, upper, d)
+        lo, hi = _bounds(lower, upper, self.n_dofs)
         drive = self.drive(z)
-        head = min(len(self.gains_), len(z))
+        compiled = kernels.compiled()
+        if compiled is None:
+            return stepwise_decode(self.transitions_, drive, lo, hi)
         out = np.empty_like(drive)
-        x = np.zeros(d)
-        transitions = self.transitions_
-        for t in range(head):
-            x = np.minimum(np.maximum(transitions[t] @ x + drive[t], lo), hi)
-            out[t] = x
-        if head < len(z):
-            self._steady(drive, out, x, head, lo, hi)
+        # C-contiguous float64 throughout: the one signature compiled (another would compile).
+        compiled.clipped_recursion(np.ascontiguousarray(self.transitions_), drive, lo, hi, out)
         return out
-
-    def _steady(
-        self, drive: np.ndarray, out: np.ndarray, x: np.ndarray, t: int, lo: np.ndarray,
-        hi: np.ndarray,
-    ) -> None:
-        """The converged part of the recursion, written into ``out[t:]``.
-
-        While the state stays inside its bounds the recursion is linear, x_t = M x_{t-1} + b_t;
-        in M's eigenbasis that is one first-order IIR filter per mode, y_j = λ y_{j-1} + w_j,
-        solved for a whole run at once as y_j = λ^j (λ y_{-1} + Σ_{s≤j} w_s λ^-s) (one cumulative
-        sum over every mode; runs short enough that λ^-s stays finite, :meth:`_powers`; a mode
-        with |λ| < 1e-8 is y_j = w_j + λ w_{j-1}, exact to λ²), or with ``lfilter`` per mode
-        when a mode is unstable. The cumulative sum costs a few numpy calls where six
-        ``lfilter`` calls cost ~0.2 ms, which matters on recordings whose state meets its
-        bounds every few samples (NinaPro DB1: 2.4x faster decodes). Where a run leaves the
-        bounds, plain clipped steps take over until the state has been inside for a few steps.
-        The result equals the step-by-step loop to rounding.
-        """
-        m = self.transitions_[-1]
-        dot, minimum, maximum = np.dot, np.minimum, np.maximum
-        n = len(drive)
-        modes = self._modes()
-        chunk, stepped = _FIRST_CHUNK, _FIRST_STEPS
-        while t < n:
-            if modes is not None:
-                eigenvalues, basis, inverse = modes
-                powers = self._powers()
-                stop = min(n, t + (chunk if powers is None else min(chunk, len(powers[0]))))
-                w = drive[t:stop] @ inverse.T
-                y0 = inverse @ x
-                if powers is None:
-                    y = np.empty_like(w)
-                    for k, lam in enumerate(eigenvalues):
-                        y[:, k] = lfilter([1.0], [1.0, -lam], w[:, k], zi=[lam * y0[k]])[0]
-                else:
-                    table, inverse_table, slow = powers
-                    length = stop - t
-                    y = table[:length] * (eigenvalues * y0 + np.cumsum(
-                        w * inverse_table[:length], axis=0))
-                    if slow.any():  # |λ| < 1e-8: y_j = w_j + λ y_{j-1}, to λ²
-                        lam = eigenvalues[slow]
-                        y[:, slow] = w[:, slow]
-                        y[0, slow] += lam * y0[slow]
-                        y[1:, slow] += lam * w[:-1, slow]
-                run = (y @ basis.T).real
-                outside = np.flatnonzero(np.any((run < lo) | (run > hi), axis=1))
-                accepted = int(outside[0]) if outside.size else stop - t
-                out[t : t + accepted] = run[:accepted]
-                if accepted:
-                    x = run[accepted - 1].copy()
-                t += accepted
-                if outside.size == 0:
-                    chunk = min(chunk * 2, _MAX_CHUNK)
-                    continue
-                # Leaving the bounds soon after a linear run began means the state is riding a
-                # bound: step longer before trying again.
-                chunk = _FIRST_CHUNK
-                stepped = _FIRST_STEPS if accepted >= _FIRST_CHUNK // 2 else min(
-                    stepped * 2, _MAX_STEPS
-                )
-            stop = n if modes is None else min(n, t + stepped)
-            for i in range(t, stop):
-                x = minimum(maximum(dot(m, x) + drive[i], lo), hi)
-                out[i] = x
-            t = stop
-
-    def _powers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(λ^j, λ^-j for j below the longest run, the modes with |λ| < 1e-8) of the converged
-        transition's modes; the run length keeps λ^-j <= 1e250. None when a mode is unstable
-        (|λ| > 1), for which ``lfilter`` runs instead."""
-        if not hasattr(self, "powers_"):
-            eigenvalues = self._modes()[0]  # type: ignore[index]
-            size = np.abs(eigenvalues)
-            slow = size < 1e-8
-            if np.any(size > 1.0 + 1e-9):
-                self.powers_ = None
-            else:
-                smallest = float(size[~slow].min()) if (~slow).any() else 1.0
-                longest = _MAX_CHUNK if smallest >= 1.0 else int(min(
-                    _MAX_CHUNK, max(_FIRST_CHUNK, 250.0 / -np.log10(smallest))))
-                j = np.arange(longest, dtype=np.float64)[:, None]
-                lam = np.where(slow, 1.0, eigenvalues)[None, :]
-                table = lam ** j
-                self.powers_ = (table, 1.0 / table, slow)
-        return self.powers_
-
-    def _modes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Eigen-decomposition of the converged transition, or None when it is too
-        ill-conditioned to run the recursion in its eigenbasis."""
-        if not hasattr(self, "modes_"):
-            eigenvalues, basis = np.linalg.eig(self.transitions_[-1])
-            if np.linalg.cond(basis) > _MAX_MODE_CONDITION:
-                self.modes_ = None
-            else:
-                self.modes_ = (eigenvalues, basis, np.linalg.inv(basis))
-        return self.modes_
 
     def stepper(self, lower: ArrayLike = -1.0, upper: ArrayLike = 1.0) -> KalmanStepper:
         """A live form of :meth:`decode`: ``step(z)`` gives the same states, frame by frame."""

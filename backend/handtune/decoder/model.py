@@ -10,11 +10,12 @@ from typing import Any
 import numpy as np
 
 from ..session import CHANNEL_KINDS, DOF_NAMES, Session
-from .kalman import KalmanFilter, KalmanStepper
+from .kalman import KalmanFilter
 from .lag import estimate_lag
 from .modify import default_parameters, modify, state_bounds
 from .selection import select_channels
 from .stages import COMPETITION_MAX, latch_array, latch_list
+from .step import DecoderStepper
 from .threads import blas_threads, one_blas_thread
 
 DECODER_FORMAT = "handtune-decoder"
@@ -408,26 +409,3 @@ class _Document:
         if array.shape != shape or not all(isinstance(v, bool) for v in array.flat):
             raise self._fail(key, f"expected a {shape} array of true/false")
         return array.astype(bool)
-
-
-class DecoderStepper:
-    """One frame at a time: baseline, selection, clipped Kalman step. ``set_gains`` moves the
-    state bounds for a live gain change."""
-
-    def __init__(self, decoder: Decoder):
-        self._channels = decoder.channels_
-        self._baseline = decoder.baseline_[decoder.channels_]
-        self._n_inputs = len(decoder.baseline_)
-        self._kalman: KalmanStepper = decoder.kf_.stepper(*state_bounds(decoder.gains_))
-
-    def set_gains(self, gains: np.ndarray) -> None:
-        self._kalman.set_bounds(*state_bounds(gains))
-
-    def reset(self) -> None:
-        self._kalman.reset()
-
-    def step(self, frame: np.ndarray) -> np.ndarray:
-        frame = np.asarray(frame, dtype=np.float64)
-        if frame.shape != (self._n_inputs,):
-            raise ValueError(f"frame: expected shape ({self._n_inputs},), got {frame.shape}")
-        return self._kalman.step(frame[self._channels] - self._baseline)

@@ -3,7 +3,10 @@
 Each step picks the feature column that best explains any DOF's residual, then removes that
 column's direction from every other column and from the residual. The arithmetic runs on the
 Gram matrix G = ZᵀZ and the cross products ZᵀR, so one BLAS-3 product replaces k passes over
-the (T, C) data; the choices equal the direct formulation's.
+the (T, C) data; the choices equal the direct formulation's. G itself is never updated: a
+step needs only its diagonal and the chosen column of the orthogonalised G, which is G's
+column less the earlier steps' rank-one terms (C·s work at step s, where updating all of G
+cost C² per step: ~20 % of the selection of 48 among 720 channels).
 """
 
 from __future__ import annotations
@@ -41,12 +44,14 @@ def select_channels(kinematics: np.ndarray, features: np.ndarray, k: int = 48) -
     gram = z.T @ z  # (C, C)
     cross = z.T @ x  # (C, D): Zᵀ R with R = X - E, E = 0
     residual_norm2 = np.einsum("td,td->d", x, x)  # ||R_d||²
+    norm2 = np.diag(gram).copy()  # of the orthogonalised columns
     # A column whose norm falls below this (relative to its start) is collinear with chosen ones.
-    floor = 1e-10 * np.maximum(np.diag(gram), np.finfo(float).tiny)
-    available = np.diag(gram) > floor
+    floor = 1e-10 * np.maximum(norm2, np.finfo(float).tiny)
+    available = norm2 > floor
+    # Row s: g / sqrt(g_jj) of step s, so that the orthogonalised G = G - Vᵀ V.
+    steps = np.zeros((k, n_channels))
     chosen: list[int] = []
-    for _ in range(k):
-        norm2 = np.diag(gram)
+    for step in range(k):
         usable = available & (norm2 > floor)
         if not usable.any():
             break
@@ -58,11 +63,12 @@ def select_channels(kinematics: np.ndarray, features: np.ndarray, k: int = 48) -
         best = int(np.argmax(score.max(axis=1)))
         if not score[best].max() > 1e-12:
             break
-        g = gram[:, best].copy()
+        g = gram[:, best] - steps[:step, best] @ steps[:step]  # the orthogonalised column
         p = cross[best].copy()
         gjj = g[best]
         cross -= np.outer(g, p) / gjj  # Z'ᵀR' = ZᵀR - g pᵀ / gjj (Z' ⟂ q)
-        gram -= np.outer(g, g) / gjj  # Z'ᵀZ' after orthogonalising every column against q
+        norm2 -= g * g / gjj  # diag(Z'ᵀZ'), Z'ᵀZ' = ZᵀZ - g gᵀ / gjj
+        steps[step] = g / np.sqrt(gjj)
         residual_norm2 = np.maximum(residual_norm2 - p * p / gjj, 0.0)
         available[best] = False
         chosen.append(best)

@@ -45,6 +45,11 @@ def competition_level(x: np.ndarray, active: np.ndarray) -> np.ndarray:
     size = np.where(np.asarray(active, dtype=bool), np.abs(x), 0.0)
     if size.shape[-1] < 2:
         return np.zeros_like(size)
+    if size.ndim == 1:  # one tick (the live loop): the same elements picked, without a sort
+        top = int(np.argmax(size))
+        out = np.full_like(size, size[top])
+        out[top] = np.max(np.delete(size, top))
+        return out
     order = np.argsort(size, axis=-1)
     top = np.take_along_axis(size, order[..., -1:], axis=-1)
     second = np.take_along_axis(size, order[..., -2:-1], axis=-1)

@@ -14,11 +14,17 @@ import numpy as np
 
 from ..decoder.threads import one_blas_thread
 from .dof_search import optimize_parameters
+from .generalise import FoldPredictor
 from .objective import OptimizationResult, Progress
 from .scoring import TrialScorer
 
 CONSTRAINT_WEIGHTS = (1.0 / 16.0, 16.0)  # the intended weights the constrained search spans
 CONSTRAINT_BISECTIONS = 4
+# What the limit is held to: "tuning", the tuned trials' own intended change (optimistic on
+# new trials); "cv", also the cross-validated prediction (.generalise); "cv-bound", also
+# the upper end of its interval.
+CRITERIA = ("tuning", "cv", "cv-bound")
+DEFAULT_CRITERION = "cv-bound"
 
 
 @one_blas_thread
@@ -28,6 +34,7 @@ def optimize_constrained(
     *,
     intended_weight: float = 1.0,
     progress: Progress | None = None,
+    criterion: str = DEFAULT_CRITERION,
     **options: Any,
 ) -> OptimizationResult:
     """The largest unintended cut whose intended RMSE stays within (1 + X) × the KF's on the
@@ -48,6 +55,8 @@ def optimize_constrained(
         raise ValueError(f"max_intended_increase: expected a finite value >= 0, got {x}")
     if not (np.isfinite(intended_weight) and intended_weight > 0):
         raise ValueError(f"intended_weight: expected a value > 0, got {intended_weight}")
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion: expected one of {CRITERIA}, got {criterion!r}")
     started = time.perf_counter()
     kf = scorer.scores(scorer.kf_output()).intended_rmse
     if kf is None:
@@ -55,7 +64,17 @@ def optimize_constrained(
     limit = (1.0 + x) * kf
     low_w, high_w = CONSTRAINT_WEIGHTS
     tried: dict[float, OptimizationResult] = {}
+    predicted: dict[float, dict[str, Any] | None] = {}
+    predictor = FoldPredictor(scorer)
     expected = 3 + CONSTRAINT_BISECTIONS
+
+    def meets(w: float) -> bool:
+        if _intended(tried[w]) > limit:
+            return False
+        p = predicted.get(w)
+        if criterion == "tuning" or p is None:
+            return True
+        return (p["interval"][1] if criterion == "cv-bound" else p["intended_change"]) <= x
 
     def run(w: float) -> bool:
         i = len(tried)
@@ -65,7 +84,10 @@ def optimize_constrained(
                 progress(min((i + fraction) / expected, 0.99), f"weight {w:.3g}: {message}")
 
         tried[w] = optimize_parameters(scorer, intended_weight=w, progress=inner, **options)
-        return _intended(tried[w]) <= limit
+        if criterion != "tuning" and _intended(tried[w]) <= limit:
+            inner(0.5, "cross-validating")
+            predicted[w] = predictor.predict(w, **options)
+        return meets(w)
 
     w = float(min(max(intended_weight, low_w), high_w))
     failing: float | None = None
@@ -93,7 +115,7 @@ def optimize_constrained(
                 meeting = mid
             else:
                 failing = mid
-    met = [r for r in tried.values() if _intended(r) <= limit]
+    met = [r for w, r in tried.items() if meets(w)]
     if met:
         best = min(met, key=lambda r: (_unintended(r), _intended(r)))
     else:
@@ -106,6 +128,8 @@ def optimize_constrained(
         "kf_intended_rmse": float(kf),
         "intended_change": (_intended(best) / kf - 1.0) if kf > 0 else 0.0,
         "weights_tried": sorted(tried),
+        "criterion": criterion,
+        "predicted": _prediction(predictor, predicted, best, options),
     }
     return dataclasses.replace(
         best, constraint=constraint, timing_s=time.perf_counter() - started,
@@ -118,3 +142,14 @@ def _intended(result: OptimizationResult) -> float:
 
 def _unintended(result: OptimizationResult) -> float:
     return 0.0 if result.unintended_rmse is None else result.unintended_rmse
+
+
+def _prediction(predictor: FoldPredictor, predicted: dict[float, dict[str, Any] | None],
+                best: OptimizationResult, options: dict[str, Any]) -> dict[str, Any] | None:
+    """The chosen weight's cross-validated intended change (computed now if the search did
+    not need it, so that every proposal reports one)."""
+    w = best.intended_weight
+    if w not in predicted:
+        options = {k: v for k, v in options.items() if k != "progress"}
+        predicted[w] = predictor.predict(w, **options)
+    return predicted[w]

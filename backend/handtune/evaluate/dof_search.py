@@ -33,6 +33,7 @@ DOF's gains by :mod:`.stage_tuning`.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -46,6 +47,15 @@ from .objective import (
     check_objective,
     check_stages,
     objective_value,
+)
+from .reach import (
+    REACH_GAIN_MAX,
+    ReachWindows,
+    bound_report,
+    ensure_reachable,
+    gain_limit,
+    reach_report,
+    threshold_limit,
 )
 from .scoring import ColumnRecursion, TrialScorer
 from .stage_tuning import _tune_stages
@@ -211,15 +221,20 @@ def optimize_parameters(
     report = progress or (lambda fraction, message: None)
     evaluations = 0
 
+    reach = ReachWindows(scorer)  # every cued direction must stay reachable (issue 25)
     if mode == "uniform":
-        windows = scorer.state(gains)[index]
+        state = scorer.state(gains)
+        windows = state[index]
+        limits = [threshold_limit(reach.peak(state[:, d], d, j), gains[d, j],
+                                  reach.required[d, j]) for d, j in zip(*np.nonzero(cued))]
+        uniform_bounds = _capped(threshold_bounds, min(limits, default=np.inf))
 
         def uniform(t: float) -> float:
             return float(
                 np.sum(coef * scorer.rmse(modify(windows, np.full_like(thresholds, t), gains)))
             )
 
-        value, evaluations = _search(uniform, threshold_bounds, thresholds[0, 0], xatol)
+        value, evaluations = _search_within(uniform, uniform_bounds, thresholds[0, 0], xatol)
         thresholds[:] = value
         report(1.0, f"uniform threshold {value:.3f}")
     else:
@@ -232,7 +247,10 @@ def optimize_parameters(
             x_windows = reference[index, d]
             for j in np.flatnonzero(cued[d]):
                 term = _DirectionTerm(scorer, d, j, x_windows, thresholds[d], gains[d], c)
-                thresholds[d, j], n = _search(term, threshold_bounds, thresholds[d, j], xatol)
+                limit = threshold_limit(reach.peak(reference[:, d], d, j), gains[d, j],
+                                        reach.required[d, j])
+                thresholds[d, j], n = _search_within(
+                    term, _capped(threshold_bounds, limit), thresholds[d, j], xatol)
                 evaluations += n
                 done += 1
                 report(done / n_searches, f"{names[d]} threshold {'+-'[j]} {thresholds[d, j]:.3f}")
@@ -249,7 +267,10 @@ def optimize_parameters(
                     threshold_bounds if joint else None,
                     xatol,
                 )
-                gains[d, j], n = _search(gain_term, gain_bounds, gains[d, j], xatol)
+                low = gain_limit(reach.peak(recursion.unclipped, d, j), thresholds[d, j],
+                                 reach.required[d, j])
+                gains[d, j], n = _search_within(gain_term, _raised(gain_bounds, low),
+                                                gains[d, j], xatol)
                 thresholds[d, j] = gain_term.threshold_for(gains[d, j])
                 evaluations += n + gain_term.inner_evaluations
                 done += 1
@@ -269,8 +290,15 @@ def optimize_parameters(
                                           f"{'off' if np.isnan(latch_d) else f'{latch_d:.3g}'}")
             reference = scorer.state(gains)  # the real effect of this DOF's gains on all
 
-    scores = scorer.scores(scorer.output(thresholds, gains, latch=latch,
-                                         competition=competition))
+    # The search bounds above use the held-out states of each DOF's turn; a full decode
+    # (with the stages) decides, and whatever still falls short is changed as little as needed.
+    if mode == "per_dof":  # uniform mode keeps its one threshold and the default gains
+        thresholds, gains, latch, competition, _ = ensure_reachable(
+            scorer, reach, thresholds, gains, latch, competition, gain_bounds)
+    output = scorer.output(thresholds, gains, latch=latch, competition=competition)
+    scores = scorer.scores(output)
+    names = tuple(scorer.aligned.dof_names)
+    reached = reach_report(reach, output, cued, thresholds, gains, names)
     return OptimizationResult(
         thresholds=thresholds,
         gains=gains,
@@ -286,4 +314,33 @@ def optimize_parameters(
         objective_kind=objective,
         latch=latch,
         competition=competition,
+        reach=reached,
+        on_bounds=bound_report(thresholds, gains, cued, threshold_bounds, gain_bounds, names,
+                               mode, reached),
     )
+
+
+def _capped(bounds: tuple[float, float], high: float) -> tuple[float, float]:
+    """``bounds`` with the upper end lowered to ``high`` (a reach limit); (low, low) when
+    ``high`` is below the interval: only its lower end is allowed."""
+    low, top = bounds
+    return (low, float(min(top, max(high, low))))
+
+
+def _raised(bounds: tuple[float, float], low: float) -> tuple[float, float]:
+    """``bounds`` with the lower end raised to ``low`` (a reach limit); above the interval,
+    the one value ``low`` (at most :data:`~.reach.REACH_GAIN_MAX`): the search widens rather
+    than leave a movement out of reach."""
+    bottom, high = bounds
+    if low > high:
+        top = float(max(high, min(low, REACH_GAIN_MAX)))
+        return (top, top)
+    return (float(max(bottom, low)), high)
+
+
+def _search_within(func: Callable[[float], float], bounds: tuple[float, float], start: float, xatol: float
+                   ) -> tuple[float, int]:
+    """:func:`~.brent._search`, or the one value allowed when the interval has closed."""
+    if bounds[1] - bounds[0] <= xatol:
+        return float(bounds[0] if bounds[1] == bounds[0] else bounds[1]), 0
+    return _search(func, bounds, start, xatol)

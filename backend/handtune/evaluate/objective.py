@@ -58,6 +58,14 @@ class OptimizationResult:
     latch: np.ndarray | None = None  # (D,) C, NaN where off; None: not tuned
     competition: np.ndarray | None = None  # (D,); None: not tuned
     constraint: dict[str, Any] | None = None  # optimize_constrained's report
+    # Per cued direction: can the tuned output reach its cue (.reach.reach_report)?
+    reach: list[dict[str, Any]] | None = None
+    on_bounds: list[dict[str, Any]] | None = None  # parameters on a search bound
+
+    @property
+    def reachable(self) -> bool:
+        """Every cued direction reaches its cue amplitude and the task's target."""
+        return all(r["reachable"] for r in self.reach or ())
 
     @property
     def stages(self) -> dict[str, Any] | None:
@@ -88,6 +96,9 @@ class OptimizationResult:
             "objective_kind": self.objective_kind,
             "stages": self.stages,
             "constraint": self.constraint,
+            "reach": self.reach,
+            "reachable": self.reachable,
+            "on_bounds": self.on_bounds,
         }
 
 

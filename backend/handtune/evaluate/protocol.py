@@ -34,6 +34,7 @@ from .optimize import (
     objective_value,
     optimize_decoder,
 )
+from .reach import ReachWindows, bound_report, ensure_reachable, reach_report
 from .scoring import TrialScorer
 from .split import fit_on_split, split_trials
 
@@ -172,6 +173,13 @@ class TunedParameters:
     inner_split: dict[str, list[int]] | None = None
     latch: np.ndarray | None = None  # (D,) tuned latching-filter C, NaN off; None: not tuned
     competition: np.ndarray | None = None  # (D,) tuned competition; None: not tuned
+    reach: list[dict[str, Any]] | None = None  # per cued direction (.reach.reach_report)
+    on_bounds: list[dict[str, Any]] | None = None  # parameters on a search bound
+
+    @property
+    def reachable(self) -> bool:
+        """Every cued direction reaches its cue amplitude and the task's target."""
+        return all(r["reachable"] for r in self.reach or ())
 
     @property
     def stages(self) -> dict[str, Any] | None:
@@ -213,7 +221,8 @@ def tune_parameters(
         result = optimize_decoder(decoder, session, None, window=window, progress=progress,
                                   **options)
         return TunedParameters(result.thresholds, result.gains, result, latch=result.latch,
-                               competition=result.competition)
+                               competition=result.competition, reach=result.reach,
+                               on_bounds=result.on_bounds)
     inner_train, inner_test = split_trials(session, seed, trials=decoder.train_trials_)
     if len(inner_train) == 0 or len(inner_test) == 0:
         raise ValueError("nested protocol: no movement has 2 or more training trials to split again")
@@ -233,8 +242,21 @@ def tune_parameters(
         latch = np.where(tuned, result.latch, np.nan)
     if result.competition is not None:
         competition = np.where(tuned, result.competition, 0.0)
+    # The refitted decoder's states differ: the carried parameters must still reach every
+    # cued direction on its own training trials (all the tuning has seen).
+    own = TrialScorer(decoder, session, decoder.train_trials_, window=window)
+    windows = ReachWindows(own, window=window)
+    bounds = (options.get("threshold_bounds", THRESHOLD_BOUNDS),
+              options.get("gain_bounds", GAIN_BOUNDS))
+    thresholds, gains, latch, competition, _ = ensure_reachable(
+        own, windows, thresholds, gains, latch, competition, bounds[1])
+    output = own.output(thresholds, gains, latch=latch, competition=competition)
+    names = tuple(session.dof_names)
+    reach = reach_report(windows, output, decoder.cued_, thresholds, gains, names)
+    on_bounds = bound_report(thresholds, gains, decoder.cued_, *bounds, names,
+                             options.get("mode", "per_dof"), reach)
     return TunedParameters(thresholds, gains, result, split, latch=latch,
-                           competition=competition)
+                           competition=competition, reach=reach, on_bounds=on_bounds)
 
 
 def _transfer(
@@ -280,8 +302,11 @@ def evaluate_session(
         ``per_dof``, ``intended_weight`` (the one used: with ``max_intended_increase``, the
         one the search chose), ``stages`` (None, or the tuned ``latch`` and ``competition``)
         and ``constraint`` (None, or ``{"max_intended_increase", "met", "intended_change",
-        ...}`` judged on the tuning trials, with ``met_on_scored`` and
-        ``intended_change_on_scored`` on the scored ones). JSON-safe, no NaN.
+        "predicted", ...}`` judged on the tuning trials, ``predicted`` the cross-validated
+        intended change with its interval, with ``met_on_scored`` and
+        ``intended_change_on_scored`` measured on the scored ones), ``reach`` (per cued
+        direction, can the output reach its cue), ``reachable`` and ``on_bounds`` (the
+        parameters on a search bound and what they do). JSON-safe, no NaN.
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
@@ -343,6 +368,9 @@ def evaluate_session(
             "intended_weight": float(result.intended_weight),
             "stages": tuned.stages,
             "constraint": constraint,
+            "reach": tuned.reach,
+            "reachable": tuned.reachable,
+            "on_bounds": tuned.on_bounds,
         },
         "timing_s": {"train": train_s, "optimize": optimize_s},
         "dof_names": list(session.dof_names),

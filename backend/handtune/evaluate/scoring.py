@@ -77,6 +77,7 @@ class TrialScorer:
             )
         self.decoder = decoder
         self.window = float(window)
+        self.session = session  # the raw session (a scorer of other trials is made from it)
         self.aligned = session.aligned(decoder.lag_)
         trials = default_test_trials(decoder, session) if trials is None else trials
         trials = np.unique(np.asarray(trials, dtype=np.int64))

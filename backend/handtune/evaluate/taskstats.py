@@ -60,36 +60,69 @@ def samples(result: Mapping[str, Any], metric: str) -> dict[str, list[float]]:
 
 
 def _verdict(metric: str, higher_better: bool, a: str, b: str, da: dict, db: dict,
-             significant: bool, p: float | None) -> dict[str, Any]:
-    """Which of a and b is better on one metric, in words."""
+             significant: bool, p: float | None, *, b_ahead: float | None = None,
+             held: tuple[tuple[int, int], tuple[int, int]] | None = None) -> dict[str, Any]:
+    """Which of a and b is better on one metric, in words: the one verdict the API, the page
+    and the report all show.
+
+    ``b_ahead``: the rank test's share of pairs of trials (one of each) in which b's value is
+    the higher (U of b / (n_a n_b), ties counted half); a significant test points the way it
+    says, also when the medians are equal (hold times of 0 in most trials of both). ``held``:
+    per condition (trials with any hold, trials) for the words of such a hold time."""
     ma, mb = da["median"], db["median"]
     if ma is None or mb is None:
-        return {"metric": metric, "a": a, "b": b, "better": None, "verdict": "not computed",
-                "median_a": ma, "median_b": mb, "difference": None, "change_pct": None,
-                "significant": False, "p_adjusted": p,
+        return {"metric": metric, "a": a, "b": b, "better": None, "leaning": None,
+                "verdict": "not computed", "median_a": ma, "median_b": mb, "difference": None,
+                "change_pct": None, "significant": False, "p_adjusted": p,
                 "text": "not enough trials to compare"}
     diff = mb - ma
     change = None if ma == 0 else 100.0 * diff / abs(ma)
-    if diff == 0:
-        better = None
+    if significant and b_ahead is not None and b_ahead != 0.5:
+        leaning = b if (b_ahead > 0.5) == higher_better else a  # where the test points
+    elif diff != 0:
+        leaning = b if (diff > 0) == higher_better else a
     else:
-        b_better = (diff > 0) == higher_better
-        better = b if b_better else a
-    if better is None or not significant:
-        verdict = "no clear difference"
-    else:
-        verdict = "better" if better == b else "worse"
+        leaning = None
+    significant = bool(significant and leaning is not None)
+    verdict = ("no clear difference" if not significant
+               else "better" if leaning == b else "worse")
     name = {k: n for k, n, _ in METRICS}[metric]
     how = f"median {_change_text(metric, ma, mb)}" + (f", p = {p:.2g}" if p is not None else "")
+    medians_agree = diff != 0 and (leaning == b) == ((diff > 0) == higher_better)
+    if significant and not medians_agree:  # the medians cannot show it: say what the data do
+        how = f"{_shown_by(metric, higher_better, leaning, a, b, b_ahead, held)}; {how}"
     if verdict == "no clear difference":
         text = (f"{name}: no clear difference between {condition_name(a)} and "
                 f"{condition_name(b)} ({how})")
     else:
-        text = f"{name}: {condition_name(better)} is better ({how})"
-    return {"metric": metric, "a": a, "b": b, "better": better if significant else None,
-            "leaning": better, "verdict": verdict, "median_a": ma, "median_b": mb,
-            "difference": diff, "change_pct": change, "significant": bool(significant),
-            "p_adjusted": p, "text": text}
+        text = f"{name}: {condition_name(leaning)} is better ({how})"
+    return {"metric": metric, "a": a, "b": b, "better": leaning if significant else None,
+            "leaning": leaning, "verdict": verdict, "median_a": ma, "median_b": mb,
+            "difference": diff, "change_pct": change, "significant": significant,
+            "p_adjusted": p, "b_ahead": b_ahead, "text": text}
+
+
+def _shown_by(metric: str, higher_better: bool, better: str, a: str, b: str,
+              b_ahead: float | None, held: Any) -> str:
+    """What shows a significant difference that the medians do not: for a hold time, the
+    trials with any hold; otherwise the share of pairs of trials the better one wins."""
+    if metric == "hold_s" and held is not None:
+        (ha, na), (hb, nb) = held
+        if (hb / max(nb, 1) > ha / max(na, 1)) == (better == b) and ha * nb != hb * na:
+            return (f"a hold in {hb} of {nb} trials with the {condition_name(b)}, "
+                    f"in {ha} of {na} with the {condition_name(a)}")
+    ahead = b_ahead if better == b else 1.0 - float(b_ahead or 0.5)
+    lower = "longer" if higher_better else "lower"
+    return (f"{lower} with the {condition_name(better)} in {100 * ahead:.0f} % of pairs of "
+            f"trials")
+
+
+def _b_ahead(pair: Any, a: str) -> float | None:
+    """U of b over n_a n_b from a rank-sum :class:`~.stats.PairResult` (U of its ``a``)."""
+    if pair is None or math.isnan(pair.test.statistic) or min(pair.test.n) == 0:
+        return None
+    share = pair.test.statistic / (pair.test.n[0] * pair.test.n[1])  # the pair's a ahead
+    return 1.0 - share if pair.a == a else share
 
 
 def task_statistics(result: Mapping[str, Any], *, alpha: float = ALPHA) -> dict[str, Any]:
@@ -113,8 +146,11 @@ def task_statistics(result: Mapping[str, Any], *, alpha: float = ALPHA) -> dict[
             pair = next((p for p in comparison.pairs if {p.a, p.b} == {a, b}), None)
             significant = pair is not None and comparison.pair_significant(a, b)
             p = None if pair is None or math.isnan(pair.p_adjusted) else pair.p_adjusted
+            held = None
+            if metric == "hold_s":
+                held = tuple((sum(v > 0 for v in groups[c]), len(groups[c])) for c in (a, b))
             verdicts.append(_verdict(metric, higher, a, b, described[a], described[b],
-                                     significant, p))
+                                     significant, p, b_ahead=_b_ahead(pair, a), held=held))
     summary = []
     for a, b in itertools.combinations(names, 2):
         parts = [v for v in verdicts if v["a"] == a and v["b"] == b]

@@ -8,7 +8,8 @@ with the acquisition in its own process). So the live
 process runs :class:`~.acquisition.SignalService` in a child process (:class:`AcquisitionProcess`)
 and keeps only what must stay with it: the viser hand, which shows each cue the child sends
 back. Calls and answers are plain picklable values over a local socket
-(:mod:`multiprocessing.connection`, authenticated); a refusal comes back as a
+(:mod:`multiprocessing.connection`, authenticated), each answered in a thread of its own
+(:mod:`.calls`: a status call never waits behind a stream lookup); a refusal comes back as a
 :class:`~.acquisition.Refusal` with its status.
 
 The child is a plain subprocess (a daemonic process may not start multiprocessing children):
@@ -31,6 +32,7 @@ from typing import Any
 
 from ..errors import Refused
 from ..evaluate.metrics import HOLD_WINDOW
+from .calls import CallClient, serve
 
 log = logging.getLogger(__name__)
 
@@ -64,25 +66,15 @@ def child_main() -> None:
     from .acquisition import SignalService
 
     service = SignalService(_CuePipe(cues), window=float(commands.recv()))
+
+    def handle(name: str, *args: Any, **kwargs: Any) -> Any:
+        if name not in CALLS:
+            raise Refused(500, f"acquisition: no call {name!r}")
+        return getattr(service, name)(*args, **kwargs)
+
     commands.send(("ready", None))
     try:
-        while True:
-            try:
-                message = commands.recv()
-            except (EOFError, OSError):
-                break
-            if message is None:
-                break
-            name, args, kwargs = message
-            try:
-                if name not in CALLS:
-                    raise Refused(500, f"acquisition: no call {name!r}")
-                commands.send(("ok", getattr(service, name)(*args, **kwargs)))
-            except Refused as exc:
-                commands.send(("refused", exc.status, str(exc)))
-            except Exception as exc:  # the live process answers 500 with it
-                log.exception("acquisition call %s failed", name)
-                commands.send(("error", f"{type(exc).__name__}: {exc}"))
+        serve(commands, handle, name="acquisition")  # each call in a thread of its own
     finally:
         service.shutdown()
 
@@ -99,8 +91,8 @@ class AcquisitionProcess:
     def __init__(self, viewer: Any = None, *, window: float = HOLD_WINDOW):
         self.viewer = viewer
         self.window = window
-        self._lock = threading.Lock()
-        self._conn: Any = None
+        self._lock = threading.Lock()  # the start and the shutdown; calls never take it
+        self._conn: CallClient | None = None
         self._proc: subprocess.Popen | None = None
         self._dir: tempfile.TemporaryDirectory | None = None
         self._reader: threading.Thread | None = None
@@ -142,7 +134,8 @@ class AcquisitionProcess:
         if not commands.poll(START_TIMEOUT_S) or commands.recv()[0] != "ready":
             proc.kill()
             raise Refusal(503, "acquisition process: not ready")
-        self._conn, self._proc = commands, proc
+        self._conn = CallClient(commands, name="acquisition process", refusal=Refusal)
+        self._proc = proc
         self._reader = threading.Thread(target=self._show_cues, args=(cues,), daemon=True,
                                         name="handtune-acquire-cues")
         self._reader.start()
@@ -160,22 +153,13 @@ class AcquisitionProcess:
                     log.debug("viewer show failed", exc_info=True)
 
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        from .acquisition import Refusal
-
-        with self._lock:
-            if self._conn is None:
-                self._start()
-            try:
-                self._conn.send((name, args, kwargs))
-                answer = self._conn.recv()
-            except (EOFError, OSError):
-                self._conn = None
-                raise Refusal(503, "acquisition process: it ended unexpectedly") from None
-        if answer[0] == "ok":
-            return answer[1]
-        if answer[0] == "refused":
-            raise Refusal(answer[1], answer[2])
-        raise RuntimeError(f"acquisition process: {name}: {answer[1]}")
+        conn = self._conn
+        if conn is None or conn.closed:
+            with self._lock:  # started on first use (a second caller waits for that start)
+                if self._conn is None or self._conn.closed:
+                    self._start()
+                conn = self._conn
+        return conn.call(name, *args, **kwargs)
 
     def __getattr__(self, name: str) -> Any:
         if name in CALLS:
@@ -187,17 +171,14 @@ class AcquisitionProcess:
         return self._conn is not None
 
     def busy(self) -> str | None:
-        return self._call("busy") if self._conn is not None else None
+        conn = self._conn
+        return conn.call("busy") if conn is not None and not conn.closed else None
 
     def shutdown(self) -> None:
         with self._lock:
             conn, proc, self._conn = self._conn, self._proc, None
             if conn is not None:
-                try:
-                    conn.send(None)
-                except (OSError, EOFError):
-                    pass
-                conn.close()
+                conn.end()
         if proc is not None:
             try:
                 proc.wait(10)

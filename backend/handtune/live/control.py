@@ -70,8 +70,9 @@ def control_step(
         new = np.where(leaky, leaked, new)
     if latching is not None and np.any(latching):
         new = np.where(latching, latching_step(command, output), new)
-    # A non-finite value never reaches the hand; safety.py counts the cause.
-    return np.clip(np.nan_to_num(new, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+    # A non-finite value never reaches the hand; safety.py counts the cause. NaN -> 0, and
+    # +-inf clip to +-1: nan_to_num then clip, in a third of their time (this runs per tick).
+    return np.where(np.isnan(new), 0.0, np.minimum(np.maximum(new, -1.0), 1.0))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

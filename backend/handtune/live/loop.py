@@ -21,16 +21,18 @@ import os
 import threading
 import time
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from ..decoder import Decoder
 from .clock import Clock, RealClock
 from .control import LiveParams
-from .safety import BAD_FRAMES, FaultCounts, Safety, SafetyConfig, Verdict
-from .stages import OutputStages
+from .pipeline import TickPipeline
+from .safety import FaultCounts, Safety, SafetyConfig
 from .tick import Feedback, Sink, Source, Tick, cue_of
+
+if TYPE_CHECKING:  # a type only: the loop runs a signed export's decoder with numpy alone
+    from ..decoder import Decoder
 
 log = logging.getLogger(__name__)
 
@@ -88,10 +90,6 @@ class _State:
 
     def __init__(self, n_dofs: int):
         self.seq = 0
-        self.raw = np.zeros(n_dofs)
-        self.output = np.zeros(n_dofs)
-        self.command = np.zeros(n_dofs)
-        self.applied: LiveParams | None = None
         self.late = 0
         self.dropped = 0
         self.sink_errors = 0
@@ -99,7 +97,6 @@ class _State:
         self.lateness = np.zeros(STATS_WINDOW)
         self.periods = np.zeros(STATS_WINDOW)
         self.last_start: float | None = None
-        self.soft_start = False  # after a resume: commands ramp from rest to the decoder's
 
 
 class LiveLoop:
@@ -156,8 +153,8 @@ class LiveLoop:
         self._safety = Safety(
             self.n_channels, self.period, safety, watched=decoder.channels_,
             input_range=None if input_range is None else input_range[decoder.channels_])
-        self._stepper = decoder.stepper()
-        self._stages = OutputStages(self.n_dofs)  # modify, stages, control (loop thread only)
+        # safety, decoder step, output stages, control, guard (loop thread only)
+        self._pipeline = TickPipeline(decoder.stepper(), self._safety, self.n_dofs, self.period)
         self._state = _State(self.n_dofs)
         self._last: Tick | None = None
         self._stop_requested = False
@@ -228,8 +225,13 @@ class LiveLoop:
             lateness_p99_ms=ms(lateness, "p99"),
         )
         fault = self._safety.fault
+        state = self._run_state
+        if state == "running" and self._stop_requested:  # the ramp starts on the next tick
+            state = "stopping"
+        elif state == "running" and fault is not None:
+            state = "fault"
         return LoopStatus(
-            state="fault" if fault is not None and self._run_state == "running" else self._run_state,
+            state=state,
             fault=fault,
             rate_hz=self.rate_hz,
             source=getattr(self.source, "kind", type(self.source).__name__),
@@ -267,9 +269,17 @@ class LiveLoop:
         except Exception:  # recorded in status(); the thread just ends
             log.debug("live loop ended with an error", exc_info=True)
 
+    def request_stop(self) -> None:
+        """Ramp every command to rest from the next tick on, then end; returns at once."""
+        self._stop_requested = True
+
     def stop(self, timeout: float = 2.0) -> None:
         """Ramp every command to rest (at the safety ramp rate), then end the loop."""
-        self._stop_requested = True
+        self.request_stop()
+        self.join(timeout)
+
+    def join(self, timeout: float = 2.0) -> None:
+        """Wait for a requested stop's ramp to end (ended at once after ``timeout``)."""
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
@@ -342,7 +352,7 @@ class LiveLoop:
             self._record(begun, now, behind)
             slot += 1
             ran += 1
-            if stopping and not np.any(st.command):
+            if stopping and not np.any(self._pipeline.command):
                 break
             if max_ticks is not None and ran >= max_ticks:
                 break
@@ -367,39 +377,14 @@ class LiveLoop:
 
     def _tick(self, slot: int, t: float, stopping: bool) -> Tick:
         """One tick; shared by real and virtual time."""
-        st, safety = self._state, self._safety
+        st, pipeline = self._state, self._pipeline
         plan = self._plan(slot, st.seq)
         params = plan.params if plan is not None and plan.params is not None else self._params
-        if params is not st.applied:
-            self._stepper.set_gains(params.gains)  # a gain change only moves the state bound
-            st.applied = params
         target = plan.target if plan is not None else cue_of(self.source, slot)
-        feedback = Feedback(seq=st.seq, slot=slot, t=t, target=target, command=st.command)
-        try:
-            verdict, frame = safety.check(self.source.read(feedback))
-        except Exception:  # any source fault is a silent tick, counted
-            log.debug("live source read failed", exc_info=True)
-            verdict, frame = safety.source_error()
-        raw, output = st.raw, np.zeros(self.n_dofs)
-        if safety.take_resume():  # the clinician resumed after a fault: ramp back from rest
-            st.soft_start = True
-        if verdict is Verdict.OK:
-            raw = self._stepper.step(frame)
-            output, wanted = self._stages.step(raw, st.command, params, self.period)
-        elif verdict is Verdict.SILENT or (verdict in BAD_FRAMES and safety.holds()):
-            wanted = st.command  # hold: the hand stays still
-        else:  # stalled, or bad frames for longer than the hold
-            wanted = safety.ramp(st.command)
-        if stopping or safety.fault is not None:
-            command = safety.ramp(st.command)  # to rest, and stay there
-        elif st.soft_start:
-            command, arrived = safety.limit_rate(st.command, wanted)
-            st.soft_start = not arrived
-        else:
-            command = wanted
-        command = safety.guard(command)
+        feedback = Feedback(seq=st.seq, slot=slot, t=t, target=target, command=pipeline.command)
+        verdict, frame = pipeline.read(lambda: self.source.read(feedback))
+        raw, output, command = pipeline.advance(verdict, frame, params, stopping)
         tick = Tick(t=t, seq=st.seq, raw=raw, output=output, command=command, target=target)
-        st.raw, st.output, st.command = raw, output, tick.command
         st.seq += 1
         self._last = tick
         for sink in self._sinks:

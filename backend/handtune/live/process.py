@@ -12,7 +12,9 @@ real-time priority where allowed; the server talks to it through a pipe.
 ``running_decoder``, ``shutdown``, and the signal monitor's and recordings' calls of
 :mod:`.signal_calls`) and a local :class:`~handtune.live.sinks.Broadcaster` fed
 by the child's ticks, so the WebSocket code does not know where the loop runs. Arguments are
-plain picklable values: file paths, source specs (:mod:`.specs`), :class:`LiveParams`.
+plain picklable values: file paths, source specs (:mod:`.specs`), :class:`LiveParams`. Calls
+never queue behind one another (:mod:`.calls`): the stop answers while a start waits for its
+stream.
 
 If the server dies, the child sees its pipe close, ramps the hand to rest and exits.
 """
@@ -24,6 +26,7 @@ import multiprocessing
 import threading
 from typing import Any
 
+from .calls import CallClient, serve
 from .control import LiveParams
 from .safety import SafetyConfig
 from .service import LiveError, LiveService
@@ -55,7 +58,8 @@ class _TickPipe:
 
 def _child(commands: Any, ticks: Any, viewer_host: str | None, viewer_port: int | None,
            safety: SafetyConfig | None) -> None:
-    """The live process: the viewer, a LiveService, and one call at a time from the pipe."""
+    """The live process: the viewer, a LiveService, and the server's calls, each answered in a
+    thread of its own (:mod:`.calls`) so that the stop never waits behind a long call."""
     logging.basicConfig(level=logging.WARNING)
     viewer = None
     try:
@@ -68,25 +72,16 @@ def _child(commands: Any, ticks: Any, viewer_host: str | None, viewer_port: int 
         return
     service = LiveService(viewer, safety=safety)
     service.broadcaster = _TickPipe(ticks)  # type: ignore[assignment]
+
+    def handle(name: str, *args: Any, **kwargs: Any) -> Any:
+        if name not in CALLS:
+            raise LiveError(500, f"live process: no call {name!r}")
+        value = getattr(service, name)
+        return value(*args, **kwargs) if callable(value) else value
+
     commands.send(("ready", None if viewer is None else viewer.url))
     try:
-        while True:
-            try:
-                message = commands.recv()
-            except (EOFError, OSError):  # the server is gone: the hand rests, then we end
-                break
-            if message is None:
-                break
-            name, args, kwargs = message
-            try:
-                value = getattr(service, name)
-                result = value(*args, **kwargs) if callable(value) else value
-                commands.send(("ok", result))
-            except LiveError as exc:
-                commands.send(("refused", exc.status, str(exc)))
-            except Exception as exc:
-                log.exception("live call %s failed", name)
-                commands.send(("error", f"{type(exc).__name__}: {exc}"))
+        serve(commands, handle, name="live process")
     finally:
         service.shutdown()
         if viewer is not None:
@@ -107,9 +102,9 @@ class LiveProcess(SignalProcessCalls):
         self.safety = safety
         self.broadcaster = Broadcaster()
         self.viewer_url: str | None = None
-        self._lock = threading.Lock()  # one call at a time on the command pipe
+        self._lock = threading.Lock()  # start and shutdown; calls never take it
         self._process: Any = None
-        self._commands: Any = None
+        self._commands: CallClient | None = None
         self._reader: threading.Thread | None = None
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -133,7 +128,9 @@ class LiveProcess(SignalProcessCalls):
             process.join(5)
             raise (OSError if kind == "oserror" else RuntimeError)(f"live process: {detail}")
         self.viewer_url = detail
-        self._process, self._commands = process, commands
+        self._process = process
+        self._commands = CallClient(commands, name="live process", refusal=LiveError,
+                                    gone="it ended unexpectedly; restart the server")
         self._reader = threading.Thread(target=self._read_ticks, args=(ticks,), daemon=True,
                                         name="handtune-live-ticks")
         self._reader.start()
@@ -154,35 +151,21 @@ class LiveProcess(SignalProcessCalls):
             if commands is None:
                 return
             try:
-                commands.send(("shutdown", (), {}))
-                commands.recv()
-                commands.send(None)
-            except (EOFError, OSError):
-                pass
-            commands.close()
+                commands.call("shutdown")
+            except Exception:  # the child is ending or gone either way
+                log.debug("live process shutdown call failed", exc_info=True)
+            commands.end()
         process.join(10)
         if process.is_alive():
             process.kill()
             process.join(5)
 
-
     # -- calls ------------------------------------------------------------------------------
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        with self._lock:
-            if self._commands is None:
-                raise LiveError(503, "live process: not running")
-            try:
-                self._commands.send((name, args, kwargs))
-                answer = self._commands.recv()
-            except (EOFError, OSError):
-                self._commands = None
-                raise LiveError(503, "live process: it ended unexpectedly; restart the "
-                                     "server") from None
-        if answer[0] == "ok":
-            return answer[1]
-        if answer[0] == "refused":
-            raise LiveError(answer[1], answer[2])
-        raise RuntimeError(f"live process: {name}: {answer[1]}")
+        commands = self._commands
+        if commands is None:
+            raise LiveError(503, "live process: not running")
+        return commands.call(name, *args, **kwargs)
 
     def start_spec(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
         return self._status(self._call("start_spec", *args, **kwargs))
@@ -190,8 +173,8 @@ class LiveProcess(SignalProcessCalls):
     def start_task_spec(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
         return self._call("start_task_spec", *args, **kwargs)
 
-    def stop(self) -> dict[str, Any]:
-        return self._status(self._call("stop"))
+    def stop(self, wait: bool = False) -> dict[str, Any]:
+        return self._status(self._call("stop", wait))
 
     def resume(self) -> dict[str, Any]:
         return self._status(self._call("resume"))
@@ -203,7 +186,7 @@ class LiveProcess(SignalProcessCalls):
         return self._call("params_changed", decoder_id, params)
 
     def in_use(self) -> tuple[str | None, str | None]:
-        if self._commands is None:
+        if self._commands is None or self._commands.closed:
             return None, None
         return self._call("in_use")
 

@@ -42,6 +42,7 @@ class _Stored:
     state: str = "running"  # running (in the live process), done, failed, cancelled
     session: str | None = None
     error: str | None = None
+    by: Mapping[str, Any] | None = None  # who started it: the stored session's audit event
 
 
 class RecordBridge:
@@ -110,10 +111,14 @@ class RecordBridge:
         return self.service.signals_start(self.resolve(spec))
 
     # -- recordings ----------------------------------------------------------------------------
-    def start_recording(self, request: Mapping[str, Any], *, clinician: str) -> dict[str, Any]:
-        """Start a cued recording (the API's body as a dict) in the clinician's name."""
+    def start_recording(self, request: Mapping[str, Any], *, clinician: str,
+                        by: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Start a cued recording (the API's body as a dict) in the clinician's name; ``by``
+        (the store's who-fields, default the clinician's account) is named by the audit
+        event of the session it becomes."""
         spec = self.resolve(request["source"])
-        settings = {k: request[k] for k in ("trials", "ramp_s", "hold_s", "rest_s", "order")
+        settings = {k: request[k] for k in ("trials", "ramp_s", "hold_s", "rest_s", "order",
+                                            "source_timeout_s")
                     if request.get(k) is not None}
         if request.get("movements") is not None:
             settings["movements"] = tuple(request["movements"])
@@ -156,7 +161,8 @@ class RecordBridge:
                 Path(path).unlink(missing_ok=True)
             raise
         with self._lock:
-            self._stored[state["id"]] = _Stored(state["id"], out)
+            self._stored[state["id"]] = _Stored(state["id"], out, by=by or {
+                "actor": clinician, "user": clinician, "source": "api"})
             self._ensure_watcher()
         return self._merge(state)
 
@@ -244,7 +250,8 @@ class RecordBridge:
             notes = session.meta.get("notes") or None
             summary = {**self.summary_of(session), "notes": notes}
             row = self.store.add_session(Path(files["session"]), summary,
-                                         original_name=None, source="recorded", session=session)
+                                         original_name=None, source="recorded", session=session,
+                                         by=stored.by)
             if files.get("raw"):
                 final = raw_path(self.store.data_dir, row["id"])
                 final.parent.mkdir(exist_ok=True)

@@ -14,26 +14,27 @@ of the next frame is what the hand shows next (:meth:`RecordingRun.next_cue`). O
 are kept: a **pause** throws away the unit in progress (the hand rests; frames are counted,
 not kept) and **resume** starts it again from its rest; **redo** throws away the trial whose
 cue last began (the unit in progress if its cue has begun, else the last kept one and the
-partial one) and records it again; **cancel** keeps nothing. Every kept frame remembers the
-source frame it came from (``source_frames``), so the session's features are the source's,
-row for row, and its cue is the one shown for that frame.
+partial one) and records it again; **cancel** keeps nothing. A problem of the source
+(:mod:`.source_checks`: a gap, a stall, non-finite samples, a changed rate or channel count)
+**interrupts**: the unit in progress is thrown away as by a pause, and the reason is kept
+(``reason``) until the clinician resumes. Every kept frame remembers the source frame it came
+from (``source_frames``), so the session's features are the source's, row for row, and its
+cue is the one shown for that frame.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime
-import json
-import os
-import shutil
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..movements import DOF_NAMES, MOVEMENTS_13, movement_label, movement_target
 from ..session import Session
+from .raw_writer import RawWriter  # noqa: F401 - importable from here as before
+from .source_checks import DEFAULT_SOURCE_TIMEOUT_S, check_source_timeout
 
 ORDERS = ("blocked", "interleaved")
 CLOCKS = ("real", "virtual")
@@ -48,7 +49,8 @@ def _min_jerk(u: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class RecordingConfig:
-    """What to cue. ``movements``: labels (``"thumb_flex-"``), default the paper's 13."""
+    """What to cue. ``movements``: labels (``"thumb_flex-"``), default the paper's 13;
+    ``source_timeout_s``: a source that gives no sample for this long fails the recording."""
 
     movements: tuple[str, ...] = tuple(label for label, _ in MOVEMENTS_13)
     trials: int = 4
@@ -57,6 +59,7 @@ class RecordingConfig:
     rest_s: float = 2.0
     order: str = "blocked"
     rate_hz: float = RATE_HZ
+    source_timeout_s: float = DEFAULT_SOURCE_TIMEOUT_S
 
     def __post_init__(self) -> None:
         if not self.movements:
@@ -76,6 +79,7 @@ class RecordingConfig:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {value}")
         if self.ramp_s <= 0:
             raise ValueError("ramp_s: expected a value > 0")
+        check_source_timeout(self.source_timeout_s)
 
 
 class CuePlan:
@@ -159,6 +163,8 @@ class RecordingRun:
         self.redos = 0
         self.pauses = 0
         self.events: list[dict[str, Any]] = []
+        self.reason: dict[str, Any] | None = None  # why the source checks paused it
+        self.interruptions: list[dict[str, Any]] = []
 
     # -- frames -----------------------------------------------------------------------------
     def next_cue(self) -> np.ndarray:
@@ -227,7 +233,24 @@ class RecordingRun:
         if self.state != "paused":
             return False
         self.state = "running"
+        self.reason = None
         self._event("resume")
+        return True
+
+    def interrupt(self, problem: Mapping[str, Any]) -> bool:
+        """A problem of the source: throw the unit in progress away and pause (as
+        :meth:`pause`), keeping ``problem`` as the reason; when already paused the reason
+        is the newest problem. False when the recording is over."""
+        if self.state not in ("running", "paused"):
+            return False
+        if self.state == "running":
+            self.discarded += self.pos
+            self.pos = 0
+            self.state = "paused"
+        self.reason = {**problem, "source_frame": self.source_frames, "unit": self.unit}
+        self.interruptions.append(self.reason)
+        self.events.append({"event": "interrupted", "source_frame": self.source_frames,
+                            "unit": self.unit, "check": problem.get("check")})
         return True
 
     def redo(self) -> bool:
@@ -289,6 +312,8 @@ class RecordingRun:
             "pauses": self.pauses,
             "discarded_frames": self.discarded,
             "source_frames": self.source_frames,
+            "reason": None if self.state != "paused" else self.reason,
+            "interruptions": len(self.interruptions),
         }
 
     # -- the result -------------------------------------------------------------------------
@@ -337,92 +362,8 @@ class RecordingRun:
             "pauses": self.pauses,
             "segments": self.segments(),
             "events": list(self.events),
+            "interruptions": list(self.interruptions),
         }
-
-
-class RawWriter:
-    """The raw samples a recording's extractors consumed, appended to files as they come, up
-    to ``max_bytes`` (beyond that the raw signals are dropped and the reason kept); at the end
-    a raw session file (:mod:`handtune.features.raw`) of them and the full cue timeline, from
-    which :func:`~handtune.features.raw_to_session` computes the recording's features again,
-    frame for frame.
-
-    Args:
-        directory: a new directory for the partial files (made here, removed at the end).
-        streams: kind -> (rate_hz, channel names, dtype).
-        max_bytes: the bound (0: keep nothing).
-    """
-
-    def __init__(self, directory: str | os.PathLike[str],
-                 streams: Mapping[str, tuple[float, Sequence[str], Any]], max_bytes: int):
-        self.streams = {k: (float(r), list(names), np.dtype(dt))
-                        for k, (r, names, dt) in streams.items()}
-        self.max_bytes = int(max_bytes)
-        self.bytes = 0
-        self.rows = dict.fromkeys(self.streams, 0)
-        self.dropped: str | None = None if self.max_bytes > 0 else "not asked for"
-        self._dir = Path(directory)
-        self._dir.mkdir(parents=True, exist_ok=False)
-        self._files = {k: open(self._dir / f"{k}.bin", "wb")  # noqa: SIM115
-                       for k in self.streams} if self.dropped is None else {}
-
-    def write(self, block: Mapping[str, np.ndarray]) -> None:
-        if self.dropped is not None:
-            return
-        for kind, samples in block.items():
-            if samples is None or not len(samples):
-                continue
-            data = np.ascontiguousarray(samples, dtype=self.streams[kind][2])
-            if self.bytes + data.nbytes > self.max_bytes:
-                self.dropped = (f"the raw signals exceeded {self.max_bytes} bytes "
-                                "(raw_max_bytes); the features are kept")
-                self.discard()
-                return
-            self._files[kind].write(data.tobytes())
-            self.bytes += data.nbytes
-            self.rows[kind] += len(data)
-
-    def finish(self, path: str | os.PathLike[str], *, timeline: np.ndarray,
-               trial_frames: np.ndarray, trial_movements: Sequence[str],
-               meta: Mapping[str, Any]) -> dict[str, Any] | None:
-        """Write the raw session file; None when the raw signals were dropped."""
-        if self.dropped is not None:
-            return None
-        for f in self._files.values():
-            f.close()
-        arrays: dict[str, Any] = {}
-        names: list[str] = []
-        for kind in ("neural", "emg"):
-            if kind not in self.streams:
-                continue
-            rate, channel_names, dtype = self.streams[kind]
-            rows = self.rows[kind]
-            arrays[kind] = (np.memmap(self._dir / f"{kind}.bin", dtype=dtype, mode="r",
-                                      shape=(rows, len(channel_names)))
-                            if rows else np.zeros((0, len(channel_names)), dtype))
-            arrays[f"{kind}_rate_hz"] = np.asarray(rate)
-            names += channel_names
-        # Frame k stands for the instant (k + 1)/30 s: kinematics sample n (time n/30 s) is
-        # the cue of frame n - 1 (rest before the first), so the import reads frame k's cue.
-        cue = np.concatenate([np.zeros((1, len(DOF_NAMES))), np.asarray(timeline)])
-        arrays.update(
-            kinematics=cue, kinematics_rate_hz=np.asarray(RATE_HZ),
-            trial_bounds_s=(np.asarray(trial_frames, dtype=np.float64) + 1.0) / RATE_HZ,
-            dof_names=np.asarray(DOF_NAMES), channel_names=np.asarray(names),
-            trial_movements=np.asarray(list(trial_movements)),
-            meta=np.asarray(json.dumps(dict(meta))))
-        with open(path, "wb") as f:
-            np.savez(f, **arrays)
-        size = Path(path).stat().st_size
-        arrays.clear()  # the memory maps close with their last reference
-        self.discard()
-        return {"bytes": size, "samples": dict(self.rows)}
-
-    def discard(self) -> None:
-        for f in self._files.values():
-            f.close()
-        self._files = {}
-        shutil.rmtree(self._dir, ignore_errors=True)
 
 
 def utc_now() -> str:

@@ -17,6 +17,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 from ..errors import Refused
+from .errors import LiveError
 from .recording import DEFAULT_RAW_MAX_BYTES, RecordingConfig
 
 #: The names :class:`~.process.LiveProcess` forwards to the live process.
@@ -29,8 +30,6 @@ SIGNAL_CALLS = frozenset({
 
 @contextlib.contextmanager
 def _as_live_errors() -> Iterator[None]:
-    from .service import LiveError
-
     try:
         yield
     except LiveError:
@@ -89,8 +88,6 @@ class SignalCalls:
                      append_to: str | None = None,
                      base_channels: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Start a cued recording (``settings``: :class:`RecordingConfig`'s fields)."""
-        from .service import LiveError
-
         if clock == "real":
             running = getattr(self, "running_decoder", None)
             if running is not None:

@@ -202,6 +202,20 @@ def history_rows(report: Report, shown: int = 6) -> list[list[str]]:
     return rows
 
 
+def export_rows(report: Report) -> list[list[str]]:
+    """The signed exports of the decoder (audit events ``decoder.export``), oldest first:
+    which version went home, when, by whom, with which signing key and file digest."""
+    rows = []
+    for e in report.events:
+        if e.get("path") != "decoder.export":
+            continue
+        new = e.get("new") if isinstance(e.get("new"), dict) else {}
+        rows.append([str(e.get("version")), when(e.get("time")), who(e),
+                     e.get("source") or "—", str(new.get("key_id") or "—"),
+                     str(new.get("sha256") or "—")[:16]])
+    return rows
+
+
 def metric_rows(report: Report) -> list[list[str]]:
     ev = report.evaluation or {}
     rows = []

@@ -13,6 +13,7 @@ from .data import (
     Report,
     audit_lines,
     decoder_rows,
+    export_rows,
     history_rows,
     metric_rows,
     parameter_rows,
@@ -68,6 +69,18 @@ def blocks(report: Report) -> list[Block]:
             "(page, api, optimiser) and why.")),
         Block("table", head=("ver.", "time", "who", "source", "why", "what changed"),
               rows=history_rows(report), widths=(0.06, 0.14, 0.12, 0.1, 0.2, 0.38)),
+    ]
+    exported = export_rows(report)
+    if exported:  # what went home: handtune export, GET /api/decoders/{id}/export?version=N
+        out += [
+            Block("h2", "Signed exports (taken home)"),
+            Block("p", style="muted", text=(
+                "Each is a signed file of one parameter version for the take-home runtime; "
+                "`handtune verify` checks it against the server's public key.")),
+            Block("table", head=("ver.", "time", "who", "source", "signing key", "sha256"),
+                  rows=exported, widths=(0.06, 0.2, 0.16, 0.1, 0.22, 0.26)),
+        ]
+    out += [
         Block("h2", "Offline metrics on the test trials"),
     ]
     if report.evaluation is None:
@@ -146,9 +159,9 @@ def offline_against_task(report: Report, stats: dict[str, Any]) -> str | None:
              "hold_s": "hold time"}
     clash = []
     for v in stats.get("verdicts") or []:
-        if {v["a"], v["b"]} != {"kf", "current"} or not v.get("significant"):
-            continue
-        task_says = "better" if v.get("better") == "current" else "worse"
+        if {v["a"], v["b"]} != {"kf", "current"} or v.get("verdict") not in ("better", "worse"):
+            continue  # the task's own verdict, as the page and the API say it
+        task_says = v["verdict"] if v["b"] == "current" else _other(v["verdict"])
         if offline.get(v["metric"]) in ("better", "worse") and offline[v["metric"]] != task_says:
             clash.append(f"{names[v['metric']]} (offline {offline[v['metric']]}, in the task "
                          f"{task_says})")
@@ -160,6 +173,10 @@ def offline_against_task(report: Report, stats: dict[str, Any]) -> str | None:
             "participant sees the hand and corrects. For what the participant will live with, "
             "trust the task, and consider a smaller threshold or a larger gain where intended "
             "movement suffers.")
+
+
+def _other(verdict: str) -> str:
+    return {"better": "worse", "worse": "better"}[verdict]
 
 
 def _showcase_trial(evaluation: dict[str, Any]) -> int:

@@ -7,6 +7,7 @@ repositories of :mod:`.sessions`, :mod:`.decoders`, :mod:`.parameters`, :mod:`.a
 """
 
 from .audit import SOURCES, AuditLog, verify_chain
+from .datadir import KeyLost, NoStore, StoreLost
 from .db import Database
 from .decoders import DecoderRepository
 from .errors import Busy, NotFound, StaleVersion, StoreError
@@ -24,12 +25,15 @@ __all__ = [
     "Database",
     "DecoderRepository",
     "JobRepository",
+    "KeyLost",
+    "NoStore",
     "NotFound",
     "ParameterRepository",
     "SessionRepository",
     "StaleVersion",
     "Store",
     "StoreError",
+    "StoreLost",
     "UserRepository",
     "secret_hash",
     "session_summary",

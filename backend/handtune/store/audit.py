@@ -45,6 +45,15 @@ def row_hash(prev_hash: str, row: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def who(by: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The who-fields of an event (keyword arguments of :meth:`AuditLog.event`) from ``by``
+    (``actor``, ``user``, ``source``, ``note``); None: the system (no account acted)."""
+    if by is None:
+        return {"actor": "system", "user": None, "source": "system", "note": None}
+    return {"actor": str(by.get("actor") or "system"), "user": by.get("user"),
+            "source": str(by.get("source") or "api"), "note": by.get("note")}
+
+
 def _field(row: Mapping[str, Any], name: str) -> Any:
     """``row[name]``, None when the row (a dict or an ``sqlite3.Row``) lacks it."""
     try:

@@ -18,6 +18,7 @@ from typing import Any
 from ..decoder import Decoder
 from ..files import write_atomic
 from ..params import ParamSet, defaults_for
+from .audit import who
 from .db import Database, dumps, new_id, utc_now
 from .errors import NotFound
 from .jobs import JobRepository
@@ -128,17 +129,30 @@ class DecoderRepository:
                 self._models.popitem(last=False)
         return decoder
 
-    def delete(self, ident: str) -> None:
-        """Delete a decoder and its parameter versions (its audit rows stay); :class:`Busy`
-        while a job works on it."""
+    def delete(self, ident: str, *, by: Mapping[str, Any] | None = None,
+               reason: str | None = None) -> None:
+        """Delete a decoder and its parameter versions (its audit rows stay), with the audit
+        event ``decoder.delete`` naming who (``by``: ``actor``, ``user``, ``source``,
+        ``note``; None: the system); :class:`Busy` while a job works on it."""
         with self.db.write() as c:
             row = c.execute("SELECT file FROM decoders WHERE id = ?", (ident,)).fetchone()
             if row is None:
                 raise NotFound("decoder", ident)
             self.jobs.refuse_if_busy(c, "decoder", ident, [ident])
+            self.audit_delete(c, ident, by=by, reason=reason or "delete the decoder")
             c.execute("DELETE FROM decoders WHERE id = ?", (ident,))
             self.parameters.audit.seals.deleted(c, [ident])
         self.remove_files([(ident, row["file"])])
+
+    def audit_delete(self, c: sqlite3.Connection, ident: str, *,
+                     by: Mapping[str, Any] | None, reason: str) -> None:
+        """The audit event ``decoder.delete`` of decoder ``ident`` (its session and last
+        parameter version), in the caller's transaction ``c`` before the row goes."""
+        row = c.execute(_WITH_VERSION + " WHERE d.id = ?", (ident,)).fetchone()
+        self.parameters.audit.event(
+            c, utc_now(), "decoder.delete", decoder=ident, version=row["params_version"],
+            reason=reason, old={"decoder": ident, "session": row["session_id"],
+                                "params_version": row["params_version"]}, **who(by))
 
     def count(self) -> int:
         with self.db.read() as c:

@@ -21,6 +21,7 @@ import numpy as np
 from ..session import Session, load_session
 from .arrays import is_stored, map_member
 from .audit import AuditLog
+from .audit import who as _who
 from .db import Database, dumps, new_id, utc_now
 from .decoders import DecoderRepository
 from .errors import NotFound
@@ -65,9 +66,13 @@ class SessionRepository:
 
     def add(
         self, tmp_file: Path, summary: Mapping[str, Any], *, original_name: str | None,
-        source: str, session: Session | None = None,
+        source: str, session: Session | None = None, by: Mapping[str, Any] | None = None,
+        reason: str | None = None,
     ) -> dict[str, Any]:
-        """Move a validated session file into place and insert its row.
+        """Move a validated session file into place and insert its row, with the audit event
+        ``session.add`` (the id, source, file, participant, trials and fingerprint) naming who
+        stored it: ``by`` (``actor``, ``user``, ``source``, ``note``; None: the system, e.g.
+        the first start's demo).
 
         ``tmp_file`` must be in this store's data directory (a rename); a compressed file is
         rewritten uncompressed from ``session`` so that it can be mapped.
@@ -94,6 +99,13 @@ class SessionRepository:
                     "VALUES (?, ?, ?, ?, ?, ?)",
                     (ident, created, name, info.get("participant"), info.get("date"), dumps(info)),
                 )
+                if self.audit is not None:
+                    self.audit.event(
+                        c, created, "session.add", reason=reason or f"a {source} session",
+                        new={"session": ident, "source": source, "file": original_name,
+                             "participant": info.get("participant"),
+                             "n_trials": info.get("n_trials"),
+                             "fingerprint": info.get("fingerprint")}, **_who(by))
         except BaseException:
             final.unlink(missing_ok=True)
             raise
@@ -148,17 +160,29 @@ class SessionRepository:
                 out[key] = None
         return out
 
-    def delete(self, ident: str) -> list[str]:
-        """Delete a session and its decoders (their audit rows stay) in one transaction;
-        :class:`Busy` while a job works on any of them. Returns the decoder ids."""
+    def delete(self, ident: str, *, by: Mapping[str, Any] | None = None,
+               reason: str | None = None) -> list[str]:
+        """Delete a session and its decoders (their audit rows stay) in one transaction, with
+        the audit events ``session.delete`` and one ``decoder.delete`` per decoder naming who
+        (``by``, as for :meth:`add`); :class:`Busy` while a job works on any of them. Returns
+        the decoder ids."""
         with self.db.write() as c:
-            row = c.execute("SELECT file FROM sessions WHERE id = ?", (ident,)).fetchone()
+            row = c.execute("SELECT file, participant FROM sessions WHERE id = ?",
+                            (ident,)).fetchone()
             if row is None:
                 raise NotFound("session", ident)
             decoders = self.decoders.of_session(c, ident)
             self.jobs.refuse_if_busy(c, "session", ident, [ident, *(d for d, _ in decoders)])
+            for decoder, _ in decoders:  # before the cascade: their last versions are named
+                self.decoders.audit_delete(c, decoder, by=by,
+                                           reason=reason or f"deleted with session {ident}")
             c.execute("DELETE FROM sessions WHERE id = ?", (ident,))  # cascades to decoders
             self.decoders.parameters.audit.seals.deleted(c, [d for d, _ in decoders])
+            if self.audit is not None:
+                self.audit.event(c, utc_now(), "session.delete",
+                                 reason=reason or "delete the session",
+                                 old={"session": ident, "participant": row["participant"],
+                                      "decoders": [d for d, _ in decoders]}, **_who(by))
         (self.db.session_dir / row["file"]).unlink(missing_ok=True)
         # a recorded session's raw signals (handtune.live.record_bridge.raw_path)
         (self.db.data_dir / "raw_files" / f"{ident}.npz").unlink(missing_ok=True)
@@ -215,9 +239,3 @@ def _session_row(row: sqlite3.Row) -> dict[str, Any]:
 
 
 EDITABLE = ("participant", "notes")
-
-
-def _who(by: Mapping[str, Any]) -> dict[str, Any]:
-    """The audit event's who-fields from ``by`` (actor required; user, source, note)."""
-    return {"actor": str(by.get("actor") or "system"), "user": by.get("user"),
-            "source": str(by.get("source") or "api"), "note": by.get("note")}

@@ -21,7 +21,7 @@ import logging
 import os
 
 from .audit import AuditLog
-from .db import Database
+from .datadir import open_database
 from .decoders import DecoderRepository
 from .jobs import JobRepository
 from .parameters import ParameterRepository
@@ -36,6 +36,10 @@ class Store:
     """Everything the server keeps, in ``data_dir``; the one object the app and the CLI make.
 
     Thread-safe: one connection behind a lock; every write is one immediate transaction.
+    Refused before anything is made (:mod:`.datadir`): an audit key without its database
+    (:class:`~.datadir.StoreLost`), a sealed database without its key
+    (:class:`~.datadir.KeyLost`) and, with ``create=False``, a directory without a store
+    (:class:`~.datadir.NoStore`).
     Opening recovers from a crash: jobs of servers that are gone are marked failed (their
     number is ``interrupted``) and files without a row are removed.
 
@@ -44,8 +48,10 @@ class Store:
     """
 
     def __init__(self, data_dir: str | os.PathLike[str], *, session_cache: int = 2,
-                 audit_key_file: str | os.PathLike[str] | None = None):
-        self.db = db = Database(data_dir)
+                 audit_key_file: str | os.PathLike[str] | None = None, create: bool = True):
+        # A key without its database, or a sealed database without its key, refuses
+        # (.datadir); without ``create`` so does a directory that holds no store.
+        self.db = db = open_database(data_dir, audit_key_file, create=create)
         self.data_dir, self.tmp_dir = db.data_dir, db.tmp_dir
         self.session_dir, self.decoder_dir = db.session_dir, db.decoder_dir
         self.owner = f"{os.getpid()}:{db.instance}"

@@ -4,7 +4,8 @@ docs/api.md "Access"). Open to every role: these are the account's own business.
 from __future__ import annotations
 
 import secrets
-from typing import Annotated, Any
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
 
 import anyio
 from fastapi import APIRouter, Header, Request, Response
@@ -25,9 +26,12 @@ from ..auth import (
 )
 from ..deps import AccessDep, PrincipalDep, StoreDep
 from ..errors import ApiError
+from ..permissions import refused
+from ..ratelimit import Blocked
 from ..schemas import Reason, Strict
 
 router = APIRouter(tags=["auth"])
+T = TypeVar("T")
 
 Source = Annotated[str | None, Header(description="'page' or 'api' (default)")]
 
@@ -45,6 +49,8 @@ class Me(BaseModel):
     idle_timeout_s: float = Field(description="a session signs out after this long idle")
     idle_left_s: float | None = Field(None, description="sessions: until it signs out")
     session_max_s: float
+    refused: dict[str, str] = Field(default_factory=dict, description=(
+        "what this role may not do: {'METHOD /path': role needed}, path parameters as {}"))
 
 
 class PasswordChange(Strict):
@@ -74,6 +80,21 @@ class TokenOut(BaseModel):
     revoked: str | None
 
 
+HASHES_AT_ONCE = 2  # Argon2id, 46 MiB each: more at once on 2 cores only adds memory
+
+
+async def argon2(request: Request, func: Callable[..., T], *args: Any) -> T:
+    """``func(*args)`` (an Argon2id hash or check) in a worker thread, at most
+    :data:`HASHES_AT_ONCE` at a time: the others wait here, holding neither a thread nor the
+    hash's memory (200 sign-ins of 200 names from 200 addresses would otherwise hold 40
+    threads x 46 MiB)."""
+    state = request.app.state
+    limiter = getattr(state, "argon2_limiter", None)
+    if limiter is None:  # made on the event loop that serves the app
+        limiter = state.argon2_limiter = anyio.CapacityLimiter(HASHES_AT_ONCE)
+    return await anyio.to_thread.run_sync(func, *args, limiter=limiter)
+
+
 def _source(value: str | None) -> str:
     return "page" if (value or "").strip().lower() == "page" else "api"
 
@@ -89,7 +110,8 @@ def _me(request: Request, principal: Principal) -> dict[str, Any]:
     return {"username": principal.username, "role": principal.role, "via": principal.via,
             "password_set": bool(account.get("password_set")),
             "idle_timeout_s": access.idle_s, "idle_left_s": access.idle_left(principal),
-            "session_max_s": access.max_s}
+            "session_max_s": access.max_s,
+            "refused": refused(request.app, principal.role)}
 
 
 @router.post("/api/auth/login", response_model=Me,
@@ -107,33 +129,39 @@ async def login(body: Login, request: Request, store: StoreDep, access: AccessDe
                             "this server")
     source = _source(x_handtune_source)
     username, address = body.username.strip().lower(), client_address(request.scope)
-    limiter = request.app.state.login_limiter
-    blocked = limiter.blocked(username, address)
-    attempt = {"username": username, "address": address}
-    if blocked is not None:
-        what, wait, first = blocked
-        which = "account" if what == "user" else "address"
-        if first:  # one event per window: a flood of refusals must not flood the log
+    # Counted before the Argon2 work, in one step with the check: parallel guesses cannot all
+    # pass the check before the first of them has failed (issue 30).
+    attempt = request.app.state.login_limiter.begin(username, address)
+    tried = {"username": username, "address": address}
+    if isinstance(attempt, Blocked):
+        which = "account" if attempt.what == "user" else "address"
+        wait = attempt.retry_after_s
+        if attempt.first:  # one event per window: a flood of refusals must not flood the log
             await anyio.to_thread.run_sync(lambda: store.users.record(
-                "auth.login_refused", by=_by(None, source), new=attempt,
+                "auth.login_refused", by=_by(None, source), new=tried,
                 reason=f"too many failed sign-ins for this {which}; refused for {wait} s"))
         raise ApiError(429, f"too many failed sign-ins for this {which}: try again in {wait} s",
                        headers={"Retry-After": str(wait)})
-    stored = await anyio.to_thread.run_sync(store.users.password_hash, username)
-    ok = await anyio.to_thread.run_sync(verify_password, stored, body.password)
+    try:
+        stored = await anyio.to_thread.run_sync(store.users.password_hash, username)
+        ok = await argon2(request, verify_password, stored, body.password)
+    except BaseException:
+        attempt.failed()  # counted: an error must not give a guess back
+        raise
     account = access.account(username)
     if not ok or account is None:
-        limiter.failed(username, address)
+        attempt.failed()
         await anyio.to_thread.run_sync(lambda: store.users.record(
-            "auth.login_failed", by=_by(None, source), new=attempt,
+            "auth.login_failed", by=_by(None, source), new=tried,
             reason="wrong username or password"))
         raise ApiError(401, "username or password is wrong", headers={
             "WWW-Authenticate": 'Bearer realm="handtune"'})
     if account["disabled"]:
+        attempt.release()
         await anyio.to_thread.run_sync(lambda: store.users.record(
-            "auth.login_failed", by=_by(None, source), new=attempt, reason="account disabled"))
+            "auth.login_failed", by=_by(None, source), new=tried, reason="account disabled"))
         raise ApiError(403, f"account {username!r} is disabled; ask an administrator")
-    limiter.succeeded(username)
+    attempt.succeeded()
     previous = principal_of(request.scope)
     if previous is not None and previous.via == "session":
         await anyio.to_thread.run_sync(lambda: access.end_session(
@@ -190,25 +218,32 @@ async def change_password(body: PasswordChange, request: Request, store: StoreDe
     address = client_address(request.scope)
     stored = await anyio.to_thread.run_sync(store.users.password_hash, username)
     if stored is not None:
-        blocked = limiter.blocked(username, address)
-        if blocked is not None:
-            raise ApiError(429, f"too many wrong passwords: try again in {blocked[1]} s",
-                           headers={"Retry-After": str(blocked[1])})
-        if body.current is None or not await anyio.to_thread.run_sync(
-                verify_password, stored, body.current):
-            limiter.failed(username, address)
+        attempt = limiter.begin(username, address)  # counted before the hash, as sign-ins
+        if isinstance(attempt, Blocked):
+            raise ApiError(429, f"too many wrong passwords: try again in "
+                                f"{attempt.retry_after_s} s",
+                           headers={"Retry-After": str(attempt.retry_after_s)})
+        try:
+            right = body.current is not None and await argon2(
+                request, verify_password, stored, body.current)
+        except BaseException:
+            attempt.failed()
+            raise
+        if not right:
+            attempt.failed()
             await anyio.to_thread.run_sync(lambda: store.users.record(
                 "auth.password_failed", by=_by(username, _source(x_handtune_source)),
                 reason="wrong current password"))
             raise ApiError(403, "current: the current password is wrong" if body.current
                            else "current: required (the account has a password)")
+        attempt.release()  # as before: a right current password clears no count
     try:
         check_new_password(body.new, username)
     except Refused as exc:
         raise ApiError(exc.status, f"new {exc}") from None
-    if stored is not None and await anyio.to_thread.run_sync(verify_password, stored, body.new):
+    if stored is not None and await argon2(request, verify_password, stored, body.new):
         raise ApiError(422, "new password: must differ from the current one")
-    digest = await anyio.to_thread.run_sync(hash_password, body.new)
+    digest = await argon2(request, hash_password, body.new)
 
     def change() -> None:
         store.users.update(username, password_hash=digest, keep_session=principal.session_id,

@@ -14,6 +14,7 @@ from ..deps import ActorDep, JobsDep, StoreDep
 from ..errors import ApiError
 from ..schemas import DecoderOut, Job, TrainRequest
 from ..text import ascii_int, is_json
+from . import exports
 
 router = APIRouter(tags=["decoders"])
 
@@ -58,17 +59,25 @@ def get_decoder(decoder_id: str, store: StoreDep) -> dict:
 
 
 @router.delete("/api/decoders/{decoder_id}", status_code=204)
-def delete_decoder(decoder_id: str, store: StoreDep) -> Response:
-    """Delete a decoder and its parameter versions (its audit rows stay)."""
-    store.delete_decoder(decoder_id)
+def delete_decoder(decoder_id: str, store: StoreDep, actor: ActorDep) -> Response:
+    """Delete a decoder and its parameter versions (its audit rows stay): the audit event
+    ``decoder.delete`` names the account."""
+    store.delete_decoder(decoder_id, by=actor.by())
     return Response(status_code=204)
 
 
-@router.get("/api/decoders/{decoder_id}/export")
-def export_decoder(decoder_id: str, store: StoreDep) -> JSONResponse:
+@router.get("/api/decoders/{decoder_id}/export", response_model=None)
+def export_decoder(
+    decoder_id: str, store: StoreDep, actor: ActorDep,
+    version: Annotated[int | None, Query(ge=1, le=2**62, description=(
+        "a parameter version: its signed unit for a take-home runtime (docs/formats.md)"))] = None,
+) -> Response:
     """The portable decoder JSON (``Decoder.from_json`` reads it) with the current thresholds
     and gains (a disabled DOF's gains are 0), plus ``params`` (modes and switches), for
-    ``POST /api/decoders/import``."""
+    ``POST /api/decoders/import``. With ``version``: the signed export of that version
+    (``api/routes/exports.py``), an audit event."""
+    if version is not None:
+        return exports.signed_export(decoder_id, version, store, actor)
     info = store.get_decoder(decoder_id)
     params = store.params(decoder_id)
     thresholds, gains, _, _ = params.arrays()

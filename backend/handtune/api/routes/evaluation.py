@@ -46,7 +46,8 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
         raise ApiError(422, "stages: output stages are tuned per DOF; use mode per_dof")
     current = store.params(decoder_id)
     thresholds, gains, _, _ = current.arrays()
-    request = {**body.model_dump(), "protocol": protocol}
+    # The version it starts from: applying never overwrites a change made after it.
+    request = {**body.model_dump(), "protocol": protocol, "params_version": current.version}
     job = store.create_job("optimize", decoder_id, request)
     seed = info.get("seed") or 0
 
@@ -55,12 +56,17 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
                                value.get("stages"))
         value["dofs"] = [d.to_dict() for d in proposed.dofs]
         value["applied_version"] = None
+        value["params_version"] = current.version
         if body.apply:
-            value["applied_version"] = services.apply_parameters(
-                store, decoder_id, value["thresholds"], value["gains"], actor=actor.name,
-                reason=body.reason or f"apply optimize job {job['id']} ({body.mode}, {protocol})",
-                user=actor.user, note=actor.note, stages=value.get("stages"),
-            ).version
+            label = f"optimize job {job['id']} ({body.mode}, {protocol})"
+            try:
+                value["applied_version"] = services.apply_parameters(
+                    store, decoder_id, value["thresholds"], value["gains"], actor=actor.name,
+                    reason=body.reason or f"apply {label}", user=actor.user, note=actor.note,
+                    stages=value.get("stages"), based_on=current.version, what=label,
+                ).version
+            except services.ApplyConflict as exc:  # done, not applied: the result stays
+                value["conflict"] = exc.to_dict()
         store.finish_job(job["id"], value)
 
     jobs.submit(job["id"], work.optimize, session_path, decoder_path, body.mode, protocol,
@@ -78,7 +84,8 @@ def frontier(decoder_id: str, body: FrontierRequest, store: StoreDep,
     "unintended_rmse", "hold_s", "thresholds", "gains", "dominated", "beats_kf"}...]}``.
     Apply a point with ``POST .../params/apply {"job": id, "point": i}``."""
     _, session_path, decoder_path = _inputs(store, decoder_id)
-    job = store.create_job("frontier", decoder_id, body.model_dump())
+    job = store.create_job("frontier", decoder_id, {
+        **body.model_dump(), "params_version": store.params(decoder_id).version})
     jobs.submit(job["id"], work.frontier, session_path, decoder_path, list(body.weights),
                 body.unintended_weight, body.objective, list(body.stages))
     return JSONResponse(job, status_code=202)

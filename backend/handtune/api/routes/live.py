@@ -97,6 +97,15 @@ class LiveAction(Strict):
     reason: Reason = None
 
 
+class StopAction(LiveAction):
+    """Stop: why, and whether to answer only once the hand is at rest."""
+
+    wait: bool = Field(False, description=(
+        "false: answer as soon as the ramp to rest is under way (state 'stopping'); true: "
+        "answer once every command is at rest (state 'stopped'; at most the ramp time, "
+        "0.5 s from full deflection)"))
+
+
 class TickOut(BaseModel):
     t: float
     seq: int
@@ -141,6 +150,8 @@ class LiveOut(BaseModel):
     clients: int
     viewer: str | None
     task: str | None
+    opening: str | None = Field(None, description="a start still opening its source (its "
+                                "kind, e.g. 'lsl' waiting for its stream); a stop cancels it")
 
 
 class TaskRequest(Strict):
@@ -212,12 +223,13 @@ def start_live(body: StartRequest, request: Request, store: StoreDep,
 
 @router.post("/api/live/stop", response_model=LiveOut)
 def stop_live(request: Request, store: StoreDep, actor: ActorDep,
-              body: LiveAction | None = None) -> dict[str, Any]:
-    """Ramp every command to rest, then stop (cancels a real-time task). Audited
-    (``live.stop``)."""
+              body: StopAction | None = None) -> dict[str, Any]:
+    """Ramp every command to rest, then stop (cancels a real-time task and a start still
+    opening its source). Answers within milliseconds whatever the live process is doing:
+    state ``stopping`` while the ramp runs (``wait``: once at rest). Audited (``live.stop``)."""
     bridge = _live(request)
     before = bridge.service.status()
-    status = bridge.service.stop()
+    status = bridge.service.stop(wait=bool(body and body.wait))
     if before.get("state") not in (None, "stopped"):
         record_live(store, actor, "live.stop", {**before, "state": status.get("state")},
                     reason=(body.reason if body else None) or "stop live decoding")

@@ -111,15 +111,21 @@ def revert_params(decoder_id: str, body: Revert, store: StoreDep,
     return _answer(new)
 
 
-@router.post("/api/decoders/{decoder_id}/params/apply", response_model=Params)
-def apply_result(decoder_id: str, body: ApplyResult, store: StoreDep,
-                 actor: ActorDep) -> JSONResponse:
+@router.post("/api/decoders/{decoder_id}/params/apply", response_model=Params,
+             responses={409: {"description": "a change made since the job started would be "
+                                             "overwritten"},
+                        412: {"description": "stale If-Match"}})
+def apply_result(decoder_id: str, body: ApplyResult, store: StoreDep, actor: ActorDep,
+                 if_match: IfMatch = None) -> JSONResponse:
     """Apply a finished optimisation job's thresholds and gains, or frontier point ``point``
-    of a frontier job, as a new version (audit source ``optimiser``)."""
+    of a frontier job, as a new version (audit source ``optimiser``). A value changed after
+    the job started is never overwritten: 409 names the versions and values. ``If-Match``
+    (optional) is the version the caller has seen: 412 when it is not the current one;
+    when it is, the result goes on top of it (the caller has seen the later changes)."""
     thresholds, gains, label = services.job_parameters(store, decoder_id, body.job, body.point)
-    return _answer(services.apply_parameters(store, decoder_id, thresholds, gains,
-                                             actor=actor.name, reason=body.reason or
-                                             f"apply {label}", user=actor.user,
-                                             note=actor.note,
-                                             stages=services.job_stages(store, body.job,
-                                                                        body.point)))
+    return _answer(services.apply_parameters(
+        store, decoder_id, thresholds, gains, actor=actor.name,
+        reason=body.reason or f"apply {label}", user=actor.user, note=actor.note,
+        stages=services.job_stages(store, body.job, body.point),
+        based_on=services.job_base_version(store, body.job),
+        expected_version=parse_if_match(if_match), what=label))

@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field
 from ... import services
 from ...live.record_bridge import raw_path
 from ...live.recording import DEFAULT_RAW_MAX_BYTES
+from ...live.source_checks import DEFAULT_SOURCE_TIMEOUT_S, SOURCE_TIMEOUT_RANGE_S
 from ...store import session_summary
 from ..deps import ActorDep, StoreDep
 from ..errors import ApiError
@@ -61,6 +62,10 @@ class RecordRequest(Strict):
     keep_raw: bool = Field(True, description="keep the raw signals of a raw source")
     raw_max_bytes: int = Field(DEFAULT_RAW_MAX_BYTES, ge=0, le=64 * 1024**3, description=(
         "the most raw signal kept; beyond it only the features are"))
+    source_timeout_s: float = Field(
+        DEFAULT_SOURCE_TIMEOUT_S, ge=SOURCE_TIMEOUT_RANGE_S[0], le=SOURCE_TIMEOUT_RANGE_S[1],
+        description="a source that gives no sample for this long fails the recording (it "
+        "pauses after 1 s without samples)")
 
 
 class RecordingOut(BaseModel):
@@ -74,6 +79,13 @@ class RecordingOut(BaseModel):
     next_movement: str | None = None
     phase: str = Field(description="settling, rest, ramp, hold, return, final, paused, "
                                    "saving or done")
+    reason: dict[str, Any] | None = Field(None, description=(
+        "paused by the source checks: why ({check, stream, message, source_frame, unit}; "
+        "check is gap, nonfinite, stall, rate or channels); null when running or paused by "
+        "the clinician"))
+    interruptions: int = Field(0, description="times the source checks paused it")
+    resume_blocked: str | None = Field(None, description=(
+        "why resume is refused now (no samples, a changed rate or channel count)"))
     phase_left_s: float
     starts_in_s: float | None = Field(description="rest: seconds until the cue moves")
     trials_done: int
@@ -100,7 +112,8 @@ def start_recording(body: RecordRequest, request: Request, actor: ActorDep) -> d
     with the trial and a countdown), the source's frames are recorded with it, and when done
     the recording is a stored session (``session``). 409 while the live loop drives the hand
     or another recording runs."""
-    return recorder(request).start_recording(body.model_dump(), clinician=actor.name)
+    return recorder(request).start_recording(body.model_dump(), clinician=actor.name,
+                                             by=actor.by())
 
 
 @router.get("/api/recordings", response_model=list[RecordingOut])
@@ -137,7 +150,8 @@ _command("redo", "Record the last trial again: the one in progress if its cue ha
                  "else the last kept one (from its rest).")
 _command("pause", "Pause: the trial in progress is thrown away, the hand rests; resume "
                   "records it again from its rest.")
-_command("resume", "Go on after a pause.")
+_command("resume", "Go on after a pause (409 while the source gives no samples or its rate "
+                   "or channel count changed: ``resume_blocked`` says which).")
 _command("cancel", "Stop and keep nothing.")
 
 
@@ -192,7 +206,8 @@ class AppendRequest(Strict):
 
 
 @router.post("/api/sessions/{session_id}/append", status_code=201, response_model=SessionOut)
-async def append_session(session_id: str, body: AppendRequest, store: StoreDep) -> dict:
+async def append_session(session_id: str, body: AppendRequest, store: StoreDep,
+                         actor: ActorDep) -> dict:
     """A new session: this session's trials, then ``session``'s (same channels, DOFs and
     rate); neither changes."""
     def make() -> dict:
@@ -205,7 +220,7 @@ async def append_session(session_id: str, body: AppendRequest, store: StoreDep) 
             joined.save(out)
             summary = {**session_summary(joined), "notes": None}
             return store.add_session(out, summary, original_name=None, source="recorded",
-                                     session=joined)
+                                     session=joined, by=actor.by())
         finally:
             out.unlink(missing_ok=True)
 

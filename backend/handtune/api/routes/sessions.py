@@ -79,7 +79,7 @@ def detect_format(path: Path, filename: str, requested: str) -> list[str]:
              openapi_extra=UPLOAD_BODY,
              responses={413: {"description": "too large"}, 415: {"description": "not multipart"}})
 async def upload_session(
-    request: Request, store: StoreDep, settings: SettingsDep, jobs: JobsDep,
+    request: Request, store: StoreDep, settings: SettingsDep, jobs: JobsDep, actor: ActorDep,
     format: Annotated[Format, Query(description=(
         "file format; auto: by content (format-1 .npz, raw .npz, .mat, NinaPro .mat)"))] = "auto",
 ) -> dict:
@@ -128,7 +128,7 @@ async def upload_session(
 
         def add() -> dict:
             return store.add_session(path, summary, original_name=upload.filename,
-                                     source=source)
+                                     source=source, by=actor.by())
 
         return await anyio.to_thread.run_sync(add)
     finally:
@@ -142,8 +142,10 @@ async def upload_session(
 
 
 @router.post("/api/sessions/simulate", status_code=201, response_model=SessionOut)
-async def simulate_session(body: SimulateRequest, store: StoreDep, jobs: JobsDep) -> dict:
-    """Simulate a participant's session (``handtune.simulate``) and store it."""
+async def simulate_session(body: SimulateRequest, store: StoreDep, jobs: JobsDep,
+                           actor: ActorDep) -> dict:
+    """Simulate a participant's session (``handtune.simulate``) and store it (the audit event
+    ``session.add`` names the account)."""
     from ...simulate import PRESETS
 
     if body.preset not in PRESETS:
@@ -154,7 +156,8 @@ async def simulate_session(body: SimulateRequest, store: StoreDep, jobs: JobsDep
                                   (str(out), body.preset, body.seed, body.trials, body.hold_s))
 
         def add() -> dict:
-            return store.add_session(out, summary, original_name=None, source="simulate")
+            return store.add_session(out, summary, original_name=None, source="simulate",
+                                     by=actor.by())
 
         return await anyio.to_thread.run_sync(add)
     finally:
@@ -183,9 +186,10 @@ def patch_session(session_id: str, body: SessionPatch, store: StoreDep,
 
 
 @router.delete("/api/sessions/{session_id}", status_code=204)
-def delete_session(session_id: str, store: StoreDep) -> Response:
-    """Delete a session and the decoders trained on it (their audit rows stay)."""
-    store.delete_session(session_id)
+def delete_session(session_id: str, store: StoreDep, actor: ActorDep) -> Response:
+    """Delete a session and the decoders trained on it (their audit rows stay): the audit
+    events ``session.delete`` and ``decoder.delete`` name the account."""
+    store.delete_session(session_id, by=actor.by())
     return Response(status_code=204)
 
 

@@ -73,7 +73,8 @@ class ChannelOut(BaseModel):
     rate_hz: float
     level: float | None = Field(description="raw: RMS about the mean over the last second; "
                                             "features: the mean")
-    flags: list[str] = Field(description="flat, saturated, mains, noisy")
+    flags: list[str] = Field(description="flat, saturated, mains, noisy; no_data (alone, "
+                                         "level null) while the source gives no samples")
     excluded: bool
 
 
@@ -90,8 +91,16 @@ class SignalsOut(BaseModel):
     error: str | None
     recording: str | None = Field(description="the recording running on this source")
     clock: str
+    no_data: bool = Field(False, description="no sample for 1 s or more: levels are null")
+    last_sample_s: float | None = Field(None, description=(
+        "seconds since the last sample came (since the start, before any)"))
+    problem: dict[str, Any] | None = Field(None, description=(
+        "the source checks' latest finding: {check, stream, message, at}"))
     channels: list[ChannelOut]
     thresholds: dict[str, float] | None = None
+    opening: dict[str, Any] | None = Field(
+        None, description="a start still looking for its source (e.g. an LSL stream, up to "
+        "its timeout_s): the spec and since when")
 
 
 THRESHOLDS = {"window_s": WINDOW_BINS / 10, "flat_fraction": FLAT_FRACTION,

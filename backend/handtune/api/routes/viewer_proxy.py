@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -31,7 +32,15 @@ log = logging.getLogger(__name__)
 router = APIRouter(include_in_schema=False)
 
 PREFIX = "/viewer"
-MAX_MESSAGE = 50 * 1024 * 1024  # viser's own limit for one message
+MAX_MESSAGE = 50 * 1024 * 1024  # viser's own limit for one message (viser to the browser)
+# What a browser may send to viser, which runs in the live loop's process: every byte is
+# unpacked there, under the loop's interpreter lock (issue 30: 1 MiB messages dropped 8-16
+# ticks each). viser's client sends camera and GUI updates of a few hundred bytes, at most
+# one a frame; nothing a viewer sends reaches the hand.
+MAX_CLIENT_MESSAGE = 16 * 1024
+CLIENT_BYTES_PER_S = 64 * 1024  # sustained, after a burst of CLIENT_BURST bytes
+CLIENT_BURST = 256 * 1024
+CLIENT_MESSAGES_PER_S = 120  # sustained, after a burst of as many
 PASSED_HEADERS = ("content-type", "content-length", "content-encoding", "cache-control",
                   "etag", "last-modified")
 
@@ -111,6 +120,30 @@ def with_pace(page: bytes) -> bytes:
     return page[:at] + b"<script>" + pace_script() + b"</script>" + page[at:]
 
 
+class ClientBudget:
+    """What one viewer connection may send to viser: messages of at most
+    :data:`MAX_CLIENT_MESSAGE` bytes, and token buckets of bytes and messages per second."""
+
+    def __init__(self, clock: Any = time.monotonic):
+        self.clock = clock
+        self.bytes, self.messages = float(CLIENT_BURST), float(CLIENT_MESSAGES_PER_S)
+        self.at = clock()
+
+    def refuse(self, size: int) -> tuple[int, str] | None:
+        """(close code, reason) when a message of ``size`` bytes is over the budget."""
+        if size > MAX_CLIENT_MESSAGE:
+            return 1009, f"a viewer message of {size} bytes; at most {MAX_CLIENT_MESSAGE}"
+        now = self.clock()
+        elapsed, self.at = now - self.at, now
+        self.bytes = min(CLIENT_BURST, self.bytes + elapsed * CLIENT_BYTES_PER_S) - size
+        self.messages = min(CLIENT_MESSAGES_PER_S,
+                            self.messages + elapsed * CLIENT_MESSAGES_PER_S) - 1
+        if self.bytes < 0 or self.messages < 0:
+            return 1008, (f"a viewer sent more than {CLIENT_BYTES_PER_S // 1024} KiB or "
+                          f"{CLIENT_MESSAGES_PER_S} messages a second")
+        return None
+
+
 @router.websocket(PREFIX)
 @router.websocket(PREFIX + "/")
 async def viewer_ws(websocket: WebSocket) -> None:
@@ -141,13 +174,22 @@ async def viewer_ws(websocket: WebSocket) -> None:
             else:
                 await websocket.send_text(message)
 
+    budget = ClientBudget()
+
     async def to_viser() -> None:
         while True:
             message = await websocket.receive()
             if message["type"] == "websocket.disconnect":
                 return
             data = message.get("bytes")
-            await viser.send(data if data is not None else message.get("text", ""))
+            payload = data if data is not None else message.get("text", "")
+            refusal = budget.refuse(len(payload))
+            if refusal is not None:  # closed here: nothing of it reaches the live process
+                code, reason = refusal
+                log.warning("viewer proxy: closed a viewer's connection: %s", reason)
+                await websocket.close(code=code, reason=reason)
+                return
+            await viser.send(payload)
 
     try:
         await run_until_first_done(to_browser(), to_viser())

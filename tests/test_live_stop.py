@@ -1,0 +1,137 @@
+"""The hand's stop is answered while the live process waits for something else (issue 30,
+item 1): a start or the signal monitor looking for an LSL stream that never comes.
+
+Each test shows the long call is still under way when the stop has been answered and the
+hand has come to rest; before the live process answered its calls concurrently the stop (and
+``GET /api/live``) queued behind the lookup until its timeout."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import httpx
+import pytest
+
+from handtune.api import Settings
+from handtune.api.server import serve_in_thread
+
+LOOKUP_S = 10.0  # how long the doomed lookups look (the stop must not wait for them)
+
+
+def _wait(get, done, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = get()
+        if done(value):
+            return value
+        assert time.monotonic() < deadline, f"{what}: still {value!r} after {timeout:g} s"
+        time.sleep(0.02)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    settings = Settings(data_dir=tmp_path_factory.mktemp("stop") / "data", port=0,
+                        job_executor="thread", live=True, viser_port=None, frontend_dir=None)
+    with serve_in_thread(settings) as running, httpx.Client(
+            base_url=running.url, headers=running.headers, timeout=60) as client:
+        r = client.post("/api/sessions/simulate",
+                        json={"preset": "amputee-emg", "seed": 2, "trials": 2, "hold_s": 1.0})
+        assert r.status_code == 201, r.text
+        job = client.post(f"/api/sessions/{r.json()['id']}/decoders", json={}).json()["id"]
+        state = _wait(lambda: client.get(f"/api/jobs/{job}").json(),
+                      lambda s: s["state"] in ("done", "failed"), 90, "training")
+        assert state["state"] == "done", state
+        yield running, client, state["result"]["decoder"]
+        client.post("/api/live/stop", json={"wait": True})
+
+
+def _in_thread(call) -> tuple[threading.Thread, dict]:
+    out: dict = {}
+
+    def run() -> None:
+        out["response"] = call()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, out
+
+
+def _drive(client: httpx.Client, decoder: str) -> None:
+    r = client.post("/api/live/start", json={"decoder": decoder, "source": {"kind": "simulator"}})
+    assert r.status_code == 200, r.text
+    _wait(lambda: client.get("/api/live").json(), lambda s: (s["ticks"] or {}).get("count", 0) > 5,
+          30, "the loop's first ticks")
+
+
+def _stopped_at_rest(client: httpx.Client) -> dict:
+    status = _wait(lambda: client.get("/api/live").json(), lambda s: s["state"] == "stopped",
+                   10, "the ramp to rest")
+    assert status["last"]["command"] == [0.0] * 6
+    return status
+
+
+def test_stop_during_a_live_start_that_looks_for_a_stream(server):
+    running, client, decoder = server
+    _drive(client, decoder)
+    with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as other:
+        lookup, out = _in_thread(lambda: other.post("/api/live/start", json={
+            "decoder": decoder, "source": {"kind": "lsl", "name": f"nowhere-{uuid.uuid4().hex}",
+                                           "timeout_s": LOOKUP_S}}))
+        # the status answers during the lookup and says what it waits for
+        status = _wait(lambda: client.get("/api/live").json(),
+                       lambda s: s.get("opening") == "lsl", LOOKUP_S - 3, "the start's lookup")
+        assert status["state"] == "running"  # the old loop drives the hand until the new opens
+        stop = client.post("/api/live/stop", json={"reason": "stop during a lookup"})
+        assert stop.status_code == 200, stop.text
+        assert stop.json()["state"] in ("stopping", "stopped")
+        _stopped_at_rest(client)
+        assert lookup.is_alive(), "the stop waited for the lookup"
+        lookup.join(LOOKUP_S + 30)
+    # the start that was looking is cancelled by the stop, whatever its lookup found
+    assert out["response"].status_code in (409, 422), out["response"].text
+    after = client.get("/api/live").json()
+    assert after["state"] == "stopped" and after["opening"] is None
+
+
+def test_stop_during_a_signal_monitor_lookup(server):
+    running, client, decoder = server
+    _drive(client, decoder)
+    assert client.get("/api/signals").status_code == 200  # the acquisition process is up
+    ticks_before = client.get("/api/live").json()["ticks"]["count"]
+    with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as other:
+        lookup, out = _in_thread(lambda: other.post("/api/signals/start", json={
+            "source": {"kind": "lsl-raw", "name": f"nowhere-{uuid.uuid4().hex}",
+                       "timeout_s": LOOKUP_S}}))
+        signals = _wait(lambda: client.get("/api/signals").json(),
+                        lambda s: s.get("opening") is not None, LOOKUP_S - 3,
+                        "the monitor's lookup")
+        assert signals["opening"]["spec"]["kind"] == "lsl-raw"
+        stop = client.post("/api/live/stop", json={})
+        assert stop.status_code == 200, stop.text
+        stopped = _stopped_at_rest(client)
+        assert stopped["ticks"]["count"] > ticks_before
+        assert lookup.is_alive(), "the stop waited for the monitor's lookup"
+        recordings = client.get("/api/recordings/current")  # the page's status calls answer too
+        assert recordings.status_code in (200, 204, 404), recordings.text
+        assert lookup.is_alive()
+        lookup.join(LOOKUP_S + 30)
+    assert out["response"].status_code == 422, out["response"].text
+    assert "nowhere-" in out["response"].json()["detail"] or "nowhere-" in out["response"].text
+
+
+def test_a_second_start_while_one_looks_is_refused_at_once(server):
+    running, client, decoder = server
+    with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as other:
+        lookup, out = _in_thread(lambda: other.post("/api/live/start", json={
+            "decoder": decoder, "source": {"kind": "lsl", "name": f"nowhere-{uuid.uuid4().hex}",
+                                           "timeout_s": LOOKUP_S}}))
+        _wait(lambda: client.get("/api/live").json(), lambda s: s.get("opening") == "lsl",
+              LOOKUP_S - 3, "the start's lookup")
+        second = client.post("/api/live/start",
+                             json={"decoder": decoder, "source": {"kind": "simulator"}})
+        assert second.status_code == 409 and "opening its source" in second.text, second.text
+        assert lookup.is_alive()
+        lookup.join(LOOKUP_S + 30)
+    assert out["response"].status_code == 422 and "nowhere-" in out["response"].text
