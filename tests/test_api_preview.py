@@ -79,7 +79,6 @@ def test_a_preview_drives_the_loop_and_stores_nothing(env):
     before = admin.get(f"/api/decoders/{did}/params").json()
     name = before["dofs"][0]["name"]
     path = f"/api/decoders/{did}/params/{name}/preview"
-    audit_rows = len(admin.get("/api/audit", params={"decoder": did}).json())
     # No loop: nothing to drive, nothing stored.
     r = admin.post(path, json={"threshold": {"pos": 0.31}})
     assert r.status_code == 200 and r.json() == {
@@ -88,6 +87,7 @@ def test_a_preview_drives_the_loop_and_stores_nothing(env):
     assert admin.post("/api/live/start", json={"decoder": did,
                                                "source": {"kind": "simulator"}}).status_code == 200
     try:
+        audit_rows = len(admin.get("/api/audit", params={"decoder": did}).json())
         assert admin.post(path, json={"threshold": {"pos": 0.95}}).status_code == 422
         r = admin.post(path, json={"threshold": {"pos": 0.31}})
         assert r.status_code == 200 and r.json()["applied"] is True

@@ -109,7 +109,9 @@ def test_a_viewer_is_told_and_offered_no_changes(browser, live_server, api):  # 
             expect(page.locator(form)).to_be_hidden()
         page.click("#tab-tune")
         expect(page.locator("#reset-defaults")).to_be_hidden()
-        assert page.evaluate("document.getElementById('dof-rows').inert") is True
+        # The rows are read-only, with the reason (test_browser_roles walks every view).
+        expect(page.locator("#dof-rows")).to_have_attribute("data-refused-role", "clinician")
+        expect(page.locator("#dof-rows-refused")).to_contain_text("needs the role")
         # What the page does not offer, the server refuses too.
         status = page.evaluate("""fetch('/api/sessions/simulate', {method: 'POST',
             headers: {'Content-Type': 'application/json'}, body: '{}'}).then((r) => r.status)""")

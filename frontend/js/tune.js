@@ -18,6 +18,9 @@ const SETTLE_MS = 700; // quiet this long after the last step: the gesture is ov
  * inflight: Promise|null, previewing: Promise|null, again: another preview is due} */
 const queues = new Map();
 
+const dofPath = (decoder, dof, suffix = "") =>
+  `/api/decoders/${encodeURIComponent(decoder)}/params/${encodeURIComponent(dof)}${suffix}`;
+
 const controlId = (dof, field, dir, kind) => `${field}-${dof}-${dir}${kind === "number" ? "-number" : ""}`;
 
 function clamp(field, value) {
@@ -155,6 +158,10 @@ function render({ params }) {
   }
   const names = params.dofs.map((d) => d.name).join(",");
   if (rows.dataset.names !== names || rows.dataset.decoder !== state.decoderId) {
+    // Another decoder: a gesture still settling on the one before is stored now, not lost.
+    for (const [name, q] of queues) {
+      if (q.timer) { clearTimeout(q.timer); q.timer = null; flush(name); }
+    }
     queues.clear();
     rows.replaceChildren(...params.dofs.map(dofRow));
     rows.dataset.names = names;
@@ -176,7 +183,7 @@ function merge(into, partial) {
 function schedule(dofName, partial, delay = SETTLE_MS) {
   let q = queues.get(dofName);
   if (!q) {
-    q = { timer: null, pending: {}, sent: null, inflight: null, previewing: null, again: false };
+    q = { decoder: state.decoderId, timer: null, pending: {}, sent: null, inflight: null, previewing: null, again: false };
     queues.set(dofName, q);
   }
   merge(q.pending, partial);
@@ -212,8 +219,8 @@ function preview(dofName) {
     return;
   }
   q.again = false;
-  const decoder = state.decoderId;
-  q.previewing = post(decoderPath(`/params/${encodeURIComponent(dofName)}/preview`), unsaved(dofName))
+  const decoder = q.decoder;
+  q.previewing = post(dofPath(decoder, dofName, "/preview"), unsaved(dofName))
     .catch((err) => { if (decoder === state.decoderId) showError(`dof-${dofName}-error`, err); })
     .finally(() => {
       q.previewing = null;
@@ -227,11 +234,14 @@ async function flush(dofName) {
   const body = q.pending;
   q.pending = {};
   q.sent = body;
-  const decoder = state.decoderId;
+  const decoder = q.decoder; // the decoder the gesture was made on, even if another is picked now
   const errorId = `dof-${dofName}-error`;
-  const path = decoderPath(`/params/${encodeURIComponent(dofName)}`);
+  const path = dofPath(decoder, dofName);
   // Every PATCH carries this editing session's reason (the prefilled field, issue 15).
-  q.inflight = Promise.all([q.previewing, sessionReason(decoder)])
+  // A gesture left behind by picking another decoder keeps the reason field as it stands.
+  const reason = decoder === state.decoderId ? sessionReason(decoder)
+    : Promise.resolve((document.getElementById("tune-reason")?.value || "").trim().slice(0, 500) || null);
+  q.inflight = Promise.all([q.previewing, reason])
     .then(([, reason]) => {
       if (!reason) throw new NoReason();
       return patch(path, { ...body, reason });
@@ -248,13 +258,12 @@ async function flush(dofName) {
     })
     .catch(async (err) => {
       showError(errorId, err);
-      // Show what the server holds again, and drive the hand with it: the edit did not take.
-      if (decoder !== state.decoderId) return;
+      // Drive the hand with what the server holds again, and show it: the edit did not take.
       q.sent = null;
       if (!Object.keys(q.pending).length) {
-        await post(decoderPath(`/params/${encodeURIComponent(dofName)}/preview`), {}).catch(() => {});
+        await post(dofPath(decoder, dofName, "/preview"), {}).catch(() => {});
       }
-      await reloadParams("error").catch(() => {});
+      if (decoder === state.decoderId) await reloadParams("error").catch(() => {});
     })
     .finally(() => {
       q.inflight = null;
