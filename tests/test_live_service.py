@@ -47,3 +47,17 @@ def test_a_task_movement_the_decoder_cannot_show_is_a_422():
         assert raised.value.status == 422 and "lacks" in str(raised.value)
     finally:
         service.shutdown()
+
+
+def test_a_preview_that_lands_after_the_version_it_led_to_is_ignored():
+    """Calls into the live process answer concurrently: a preview of version 5 may arrive after
+    the PATCH that stored version 6 from it; the loop keeps 6. Previews of the version it runs
+    apply one after another; a stored version replaces a preview of an older one."""
+    from handtune.live.service import _stale, preview_label
+
+    assert _stale(preview_label(5), 6) and _stale(5, 6) and _stale(6, 6)
+    assert not _stale(preview_label(6), 6)  # a gesture's first step on top of 6
+    assert not _stale(preview_label(6), preview_label(6))  # its next steps
+    assert not _stale(7, preview_label(6))  # the gesture stored
+    assert _stale(preview_label(6), 7) and _stale(6, preview_label(6))
+    assert not _stale("kf", 3) and not _stale(3, "kf")

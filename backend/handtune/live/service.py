@@ -26,13 +26,34 @@ from .tick import Source
 log = logging.getLogger(__name__)
 
 
-def _stale(new: object, current: object) -> bool:
-    """Whether stored version ``new`` is not newer than the loop's ``current`` (labels that
-    are not stored versions, e.g. ``"kf"``, are never stale)."""
-    def is_version(v: object) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
+PREVIEW = "preview of "  # the loop's label of an unstored change on top of a version
 
-    return is_version(new) and is_version(current) and new <= current
+
+def preview_label(version: int) -> str:
+    """The label a preview of a change on top of stored ``version`` runs under."""
+    return f"{PREVIEW}{version}"
+
+
+def _order(version: object) -> tuple[int, int] | None:
+    """Stored version N -> (N, 0), its preview -> (N, 1); other labels (``"kf"``) -> None."""
+    if isinstance(version, int) and not isinstance(version, bool):
+        return version, 0
+    if isinstance(version, str) and version.startswith(PREVIEW):
+        number = version[len(PREVIEW):]
+        return (int(number), 1) if number.isascii() and number.isdigit() else None
+    return None
+
+
+def _stale(new: object, current: object) -> bool:
+    """Whether ``new`` arrived after what the loop runs (``current``) had overtaken it: a stored
+    version not newer than the loop's, or a preview of an older version than the loop's (calls
+    answer concurrently, so a preview sent before a PATCH may land after it). Successive
+    previews of one version all apply, in the order they come; labels that are not versions
+    are never stale."""
+    a, b = _order(new), _order(current)
+    if a is None or b is None:
+        return False
+    return a < b or (a == b and a[1] == 0)
 
 
 @dataclasses.dataclass

@@ -18,6 +18,7 @@ from fastapi import APIRouter, Request
 from pydantic import BaseModel, Field
 
 from ...live import LiveParams
+from ...live.service import preview_label
 from ...params import patched
 from ..deps import StoreDep
 from ..schemas import DofPatch
@@ -41,7 +42,7 @@ async def preview_dof(decoder_id: str, dof: str, body: DofPatch, request: Reques
     the current version, without storing it (422 as a PATCH for a value out of range)."""
     current = store.params(decoder_id)
     new = patched(current, dof, body.changes(), current.version)
-    label = f"preview of {current.version}"
+    label = preview_label(current.version)
     bridge = getattr(request.app.state, "live", None)
     applied = False
     if bridge is not None:
