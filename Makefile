@@ -6,6 +6,9 @@ BIN := $(VENV)/bin
 HOST ?= 127.0.0.1
 PORT ?= 8000
 VISER_PORT ?= 8080
+# Two test modules at a time (each module's tests on one worker, its servers shared): the
+# suite waits on servers, browsers and real-time streams much of the time.
+TEST_WORKERS ?= 2
 
 .PHONY: serve test demo bench bench-busy lint clean
 
@@ -24,7 +27,7 @@ serve: $(BIN)/.installed
 
 test: $(BIN)/.installed-test
 	bash scripts/install-chromium.sh
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # A simulated participant and a trained decoder, into the store `make serve` opens: both show
 # in the dashboard (Sessions, Tune) with the KF / MKF scores printed here.

@@ -68,9 +68,9 @@ class Streamer:
         p = Participant.from_preset("amputee-emg", 2)
         self.stream = RawParticipantStream(p, neural_electrodes=8, faults=FAULTS)
         self.follower = CueFollower(p)
-        self.outlets = {i.name().rsplit("-", 1)[1]: pylsl.StreamOutlet(i)
-                        for i in lsl_stream_infos(self.stream, name=stream_type,
-                                                  stream_type=stream_type)}
+        infos = lsl_stream_infos(self.stream, name=stream_type, stream_type=stream_type)
+        self.outlets = {i.name().rsplit("-", 1)[1]: pylsl.StreamOutlet(i) for i in infos}
+        self.rates = {i.name().rsplit("-", 1)[1]: i.nominal_srate() for i in infos}
         self.client = client
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -78,6 +78,7 @@ class Streamer:
 
     def _run(self) -> None:
         cue, k, t0 = np.zeros(6), 0, time.perf_counter()
+        lsl0 = pylsl.local_clock()
         while not self._stop.is_set():
             if k % 2 == 0:
                 r = self.client.get("/api/recordings/current")
@@ -85,7 +86,9 @@ class Streamer:
                 cue = np.array(state["cue"]) if state and state["state"] == "running" \
                     else np.zeros(6)
             for kind, x in self.stream.frame(self.follower.step(cue)).items():
-                self.outlets[kind].push_chunk(x)
+                # stamped on the amplifier's schedule (its last sample's time), as a real one
+                # does: a thread the busy machine holds up sends late, never with a gap
+                self.outlets[kind].push_chunk(x, lsl0 + (k + 1) / 30 - 1 / self.rates[kind])
             k += 1
             time.sleep(max(0.0, t0 + k / 30 - time.perf_counter()))
 
