@@ -38,7 +38,8 @@ ASGIApp = Callable[[Scope, Callable[[], Awaitable[Message]],
                     Callable[[Message], Awaitable[None]]], Awaitable[None]]
 
 JSON_MAX_BYTES = 2 * 1024**2
-OWN_LIMITS = (("POST", "/api/decoders/import"),)  # their limit: IMPORT_MAX_BYTES (decoders)
+IMPORT_MAX_BYTES = 64 * 1024**2  # a 720-channel decoder with every channel kept is ~15 MB
+OWN_LIMITS = (("POST", "/api/decoders/import"),)  # their limit: IMPORT_MAX_BYTES
 DRAIN_MAX = 64 * 1024  # a refused body up to this is read and dropped; a larger one: close
 # Over an upload's own limit (upload.py: the file, 64 KiB of framing and 64 KiB of other
 # fields): the server hands a body on in pieces of up to a few hundred KiB, and the route's
@@ -60,7 +61,6 @@ def route_rules(app: Any, *, json_max: int, upload_max: int) -> dict[str, list[R
     """``{method: [Rule, ...]}`` in routing order (the first match is the route Starlette
     takes), from :func:`.roles.route_roles` and the routes' documented bodies."""
     from .roles import route_roles
-    from .routes.decoders import IMPORT_MAX_BYTES
 
     uploads = {(method.upper(), path)
                for path, item in app.openapi().get("paths", {}).items()

@@ -14,35 +14,17 @@ signed-in account in ``user`` (None only where no account acted: a failed sign-i
 from __future__ import annotations
 
 import collections
-import hashlib
 import json
 import sqlite3
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
+from .audit_chain import GENESIS, row_hash, verify_chain
 from .db import Database, dumps, normalise_time
 from .seals import Seals
 
-GENESIS = "0" * 64
-# The fields a row's hash covers, in this order; ``prev_hash`` and ``hash`` are not part of it.
-HASHED_FIELDS = (
-    "id", "time", "actor", "source", "decoder", "version", "path", "old", "new", "reason",
-)
-# Fields a row's hash covers after those when any of them is set (every row written since
-# accounts exist): old rows, which lack them, hash exactly as before.
-EXTENDED_FIELDS = ("user", "note", "kind")
 SOURCES = ("page", "api", "optimiser", "cli", "system")
 KINDS = ("param", "event")
-
-
-def row_hash(prev_hash: str, row: Mapping[str, Any]) -> str:
-    """sha256 (hex) over the previous hash and the row's canonical JSON."""
-    fields = [row[name] for name in HASHED_FIELDS]
-    extended = [_field(row, name) for name in EXTENDED_FIELDS]
-    if extended[0] is not None or extended[1] is not None or extended[2] not in (None, "param"):
-        fields += extended
-    text = json.dumps([prev_hash, fields], sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def who(by: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -52,31 +34,6 @@ def who(by: Mapping[str, Any] | None) -> dict[str, Any]:
         return {"actor": "system", "user": None, "source": "system", "note": None}
     return {"actor": str(by.get("actor") or "system"), "user": by.get("user"),
             "source": str(by.get("source") or "api"), "note": by.get("note")}
-
-
-def _field(row: Mapping[str, Any], name: str) -> Any:
-    """``row[name]``, None when the row (a dict or an ``sqlite3.Row``) lacks it."""
-    try:
-        return row[name]
-    except (KeyError, IndexError):
-        return None
-
-
-def verify_chain(rows: Iterable[Mapping[str, Any]]) -> tuple[bool, int, int | None]:
-    """Check rows in id order: each ``prev_hash`` is the previous row's ``hash`` (the first's is
-    :data:`GENESIS`) and each ``hash`` matches its content.
-
-    Returns:
-        (ok, rows checked, id of the first bad row or None).
-    """
-    prev = GENESIS
-    count = 0
-    for row in rows:
-        count += 1
-        if row["prev_hash"] != prev or row_hash(prev, row) != row["hash"]:
-            return False, count, int(row["id"])
-        prev = row["hash"]
-    return True, count, None
 
 
 class AuditLog:

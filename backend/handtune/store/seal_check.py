@@ -18,6 +18,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from .audit_chain import verify_chain
 from .db import Database, utc_now
 from .seal_digests import GENESIS, audit_digest, decoder_digest, seal_mac, version_digest
 from .seal_key import key_id
@@ -37,8 +38,6 @@ def check_seals(db: Database, key: bytes | None, key_file: Path,
     "first_bad"}}``; ``problems`` are the unacknowledged ones, ``first_bad`` the first
     audit row among them.
     """
-    from .audit import verify_chain  # the audit table's SHA-256 chain (audit imports seals)
-
     ident = None if key is None else key_id(key)  # the key's public name, as Seals.key_id
     with db.read() as c:
         seals = c.execute("SELECT * FROM seals ORDER BY seq").fetchall()

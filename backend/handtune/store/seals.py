@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import Refused
+from .audit_chain import verify_chain
 from .db import Database, dumps, utc_now
 from .seal_check import check_seals
 from .seal_digests import (
@@ -149,8 +150,6 @@ class Seals:
 
     def _begin(self, c: sqlite3.Connection) -> None:
         """The first seals of a store (inside ``c``): see the class docstring."""
-        from .audit import verify_chain  # the audit table's SHA-256 chain
-
         rows = c.execute("SELECT * FROM audit ORDER BY id").fetchall()
         versions = c.execute("SELECT COUNT(*) FROM param_versions").fetchone()[0]
         decoders = c.execute("SELECT COUNT(*) FROM decoders").fetchone()[0]

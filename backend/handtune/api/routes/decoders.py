@@ -10,6 +10,7 @@ from fastapi.responses import JSONResponse
 
 from ... import services
 from .. import work
+from ..bodies import IMPORT_MAX_BYTES
 from ..deps import ActorDep, JobsDep, StoreDep
 from ..errors import ApiError
 from ..schemas import DecoderOut, Job, TrainRequest
@@ -18,7 +19,6 @@ from . import exports
 
 router = APIRouter(tags=["decoders"])
 
-IMPORT_MAX_BYTES = 64 * 1024**2  # a 720-channel decoder with every channel kept is ~15 MB
 
 
 @router.post("/api/sessions/{session_id}/decoders", status_code=202, response_model=Job)
