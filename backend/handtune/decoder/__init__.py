@@ -1,7 +1,8 @@
 """Channel selection, Kalman filter, output modification and the trained decoder."""
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_names
 
 # Eager: numpy only, and ``modify`` must name the function, not its submodule.
 from .modify import (
@@ -31,13 +32,7 @@ if TYPE_CHECKING:
     from .step import DecoderStepper
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_names(__name__, _LAZY)
 
 
 __all__ = [

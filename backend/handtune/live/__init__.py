@@ -9,8 +9,9 @@ threshold or gain change shows on the next tick without retraining. Sources
 viser are imported only by the API and the viewer sink's caller.
 """
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_names
 
 # Loaded on first use: ``handtune.runtime`` imports the per-tick modules (safety, control,
 # stages, pipeline) with nothing but numpy, which importing this package must not spoil.
@@ -20,7 +21,8 @@ _LAZY = {name: module for module, names in (
     (".control", "MODES POSITION VELOCITY LiveParams control_step"),
     (".loop", "LiveLoop LoopStats LoopStatus Plan"),
     (".safety", "FaultCounts Safety SafetyConfig Verdict"),
-    (".service", "LiveError LiveService"),
+    (".errors", "LiveError"),
+    (".service", "LiveService"),
     (".sinks", "Broadcaster LslCommandOutlet Recorder ViewerSink"),
     (".sources", "LslSource ReplaySource SimulatorSource SourceError movement_programme"),
     (".task", "TaskConfig TaskPlan TaskRun cross_lag make_plan score_task"),
@@ -31,22 +33,17 @@ if TYPE_CHECKING:
     from .bridge import LiveBridge
     from .clock import RealClock, VirtualClock
     from .control import MODES, POSITION, VELOCITY, LiveParams, control_step
+    from .errors import LiveError
     from .loop import LiveLoop, LoopStats, LoopStatus, Plan
     from .safety import FaultCounts, Safety, SafetyConfig, Verdict
-    from .service import LiveError, LiveService
+    from .service import LiveService
     from .sinks import Broadcaster, LslCommandOutlet, Recorder, ViewerSink
     from .sources import LslSource, ReplaySource, SimulatorSource, SourceError, movement_programme
     from .task import TaskConfig, TaskPlan, TaskRun, cross_lag, make_plan, score_task
     from .tick import Feedback, Tick
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_names(__name__, _LAZY)
 
 
 __all__ = [
