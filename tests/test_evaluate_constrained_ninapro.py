@@ -1,8 +1,10 @@
-"""The constrained optimiser on real surface EMG (NinaPro DB1 S1-S3, issue 17): intended RMSE
-within 5 % of the KF's, judged on the tuning trials, must hold on the scored trials for at
-least 2 of the 3 subjects under the honest nested protocol. (It does on S1 and S2; on S3 the
-inner tuning half, a quarter of the trials, rewards a point that is +11 % on the test half:
-the tuning half's intended error is not the test half's.) Skipped without ../shared/data."""
+"""The constrained optimiser on real surface EMG (NinaPro DB1 S1-S3, issues 17 and 25): intended
+RMSE within 5 % of the KF's must hold on the untouched test trials of every subject under the
+honest nested protocol. Judged on the tuning trials alone (before issue 25) it did not on S3
+(the inner tuning quarter of the trials rewarded a point that was +11 % on the test half); the
+cross-validated bound (the default) holds it on all three. Tuned on the decoder's own
+training trials (``nested_tuning="training"``) with the point prediction, the proposals also
+cut unintended movement on every subject. Skipped without ../shared/data."""
 
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ def sessions():
     return {s: import_ninapro(root / f"{s}_A1_E1.mat") for s in SUBJECTS}
 
 
-def test_the_constraint_holds_on_the_scored_trials_for_two_of_three(sessions):
+def test_the_constraint_holds_on_the_scored_trials_of_every_subject(sessions):
     met = {}
     for subject, session in sessions.items():
         result = evaluate_session(session, protocol="nested", max_intended_increase=0.05)
@@ -36,7 +38,26 @@ def test_the_constraint_holds_on_the_scored_trials_for_two_of_three(sessions):
         # its prediction with the interval, and every cued direction stays reachable.
         assert c["criterion"] == "cv-bound" and c["predicted"]["interval"][1] <= 0.05, subject
         assert result["okf"]["reachable"], subject
+        # Never predicted worse than the KF on unintended movement unless flagged.
+        assert c["fallback"] == "no-unintended-cut" or c["predicted"]["unintended_change"] < 0
     assert all(met.values()), met
+
+
+def test_tuned_on_the_training_trials_the_limit_holds_and_unintended_movement_falls(sessions):
+    cuts = {}
+    for subject, session in sessions.items():
+        result = evaluate_session(session, protocol="nested", max_intended_increase=0.05,
+                                  stages=("latch", "competition"), criterion="cv",
+                                  nested_tuning="training")
+        okf, kf = result["okf"], result["kf"]
+        c = okf["constraint"]
+        assert c["met"] and c["fallback"] is None, subject
+        assert c["predicted"]["intended_change"] <= 0.05, subject
+        assert okf["intended_rmse"] <= 1.05 * kf["intended_rmse"], subject  # measured, test
+        assert okf["reachable"], subject
+        cuts[subject] = 1 - okf["unintended_rmse"] / kf["unintended_rmse"]
+    # Measured 17 %, 25 % and 12 % (S1-S3); the inner decoder's default gives about none.
+    assert all(cut > 0.05 for cut in cuts.values()), cuts
 
 
 def test_paper_protocol_meets_the_constraint_where_it_tunes(sessions):

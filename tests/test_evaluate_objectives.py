@@ -46,6 +46,12 @@ def test_cli_names_are_the_librarys():
     assert cli.OBJECTIVES == optimize_module.OBJECTIVES
     assert cli.DEFAULT_OBJECTIVE == optimize_module.DEFAULT_OBJECTIVE
     assert cli.STAGES == optimize_module.STAGES
+    from handtune.cli import tuning as cli_tuning
+    from handtune.evaluate.tuning import NESTED_TUNING
+
+    assert cli_tuning.CRITERIA == optimize_module.CRITERIA
+    assert cli_tuning.DEFAULT_CRITERION == optimize_module.DEFAULT_CRITERION
+    assert cli_tuning.NESTED_TUNING == NESTED_TUNING
 
 
 @pytest.mark.parametrize("objective", ["pooled", "per-dof"])

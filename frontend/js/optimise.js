@@ -96,8 +96,26 @@ function renderProposal() {
     parts.push(`${limit}: ${c.met ? "met" : "not met"} on the tuning trials (${fmt(100 * c.intended_change, 1)} %)` +
       (c.met_on_scored === undefined || c.intended_change_on_scored === null ? "" :
         `, ${c.met_on_scored ? "met" : "not met"} on the test trials (${fmt(100 * c.intended_change_on_scored, 1)} %)`));
-    const p = c.predicted;
-    if (p) parts.push(`predicted on new trials ${fmt(100 * p.intended_change, 1)} % (${Math.round(100 * p.level)} % interval ${fmt(100 * p.interval[0], 1)} to ${fmt(100 * p.interval[1], 1)} %, ${p.folds}-fold cross-validation)`);
+    if (c.fallback === "no-unintended-cut") parts.push("no proposal within the limit is predicted to cut unintended movement: this is the least bad one, not a better one");
+    if (c.fallback === "limit-not-met") parts.push("no proposal is predicted to stay within the limit: this is the closest to it");
+  }
+  // Every proposal: what the cross-validation predicts on new trials, and what the test
+  // trials measured (honest only when the search never saw them: the nested protocol).
+  const p = result.predicted || (c && c.predicted);
+  if (p) {
+    const interval = (v) => (v ? ` (${Math.round(100 * p.level)} % interval ${fmt(100 * v[0], 1)} to ${fmt(100 * v[1], 1)} %)` : "");
+    parts.push(`predicted on new trials: intended ${fmt(100 * p.intended_change, 1)} %${interval(p.interval)}` +
+      (p.unintended_change === undefined || p.unintended_change === null ? "" : `, unintended ${fmt(100 * p.unintended_change, 1)} %${interval(p.unintended_interval)}`) +
+      ` against the plain KF, ${p.folds}-fold cross-validation`);
+  }
+  const m = result.measured;
+  if (m && m.intended_change !== null) {
+    parts.push(`measured on the test trials: intended ${fmt(100 * m.intended_change, 1)} %` +
+      (m.unintended_change === null ? "" : `, unintended ${fmt(100 * m.unintended_change, 1)} %`) +
+      (m.honest ? " (never seen by the search)" : " (the search tuned on them: optimistic)"));
+  }
+  for (const r of result.reach || []) {
+    if (!r.reachable) parts.push(`${dofLabel(r.dof).title} ${r.direction === "pos" ? "+" : "−"} cannot reach its cue: peak output ${fmt(r.peak_output, 2)} of the ${fmt(r.required, 2)} needed`);
   }
   for (const b of result.on_bounds || []) {
     parts.push(`${dofLabel(b.dof).title} ${b.direction === "pos" ? "+" : "−"} ${b.parameter} ${fmt(b.value, 3)} on the search's ${b.bound} bound: ${b.effect}`);

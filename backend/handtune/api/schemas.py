@@ -264,6 +264,12 @@ class OptimizeRequest(Strict):
     stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES), description=(
         "output stages to tune per DOF (latch, competition)"))
     max_intended_increase: MaxIncrease = None
+    criterion: Literal["tuning", "cv", "cv-bound"] = Field("cv-bound", description=(
+        "what max_intended_increase is held to: the tuning trials' own change (tuning), also "
+        "its cross-validated prediction (cv), also the upper end of its 80 % interval"))
+    nested_tuning: Literal["inner", "training"] = Field("inner", description=(
+        "nested protocol: tune an inner decoder on half of the training trials (inner), or "
+        "the decoder on its own training trials (training)"))
 
     @field_validator("stages")
     @classmethod

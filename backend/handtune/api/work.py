@@ -236,7 +236,8 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
              thresholds: list, gains: list, objective: str = "pooled",
              stages: list[str] | tuple[str, ...] = (),
              max_intended_increase: float | None = None,
-             current_stages: dict[str, Any] | None = None) -> dict[str, Any]:
+             current_stages: dict[str, Any] | None = None,
+             criterion: str = "cv-bound", nested_tuning: str = "inner") -> dict[str, Any]:
     """Optimise thresholds and gains (per DOF or uniform; with ``stages``, those output
     stages per DOF too) under a protocol; score the ``before`` (the given current parameters
     and ``current_stages``) and ``after`` on the test trials.
@@ -245,7 +246,12 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
     training trials, optimise on the other half, carry the parameters over (directions the
     inner fit did not see keep the MKF defaults). With ``max_intended_increase`` X the
     intended weight is searched for the largest unintended cut whose intended RMSE is
-    within (1 + X) x the KF's on the tuning trials.
+    within (1 + X) x the KF's on the tuning trials, the limit held to ``criterion``;
+    ``nested_tuning`` what the nested protocol tunes on (:func:`tune_parameters`).
+
+    Every result carries ``predicted`` (the cross-validated intended and unintended change
+    on new trials, with its interval) and ``measured`` (the change against the KF on the
+    test trials: the honest one in ``nested``, the tuned trials' own in ``paper``).
     """
     from ..evaluate import evaluate_decoder, tune_parameters
 
@@ -256,6 +262,7 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
                             intended_weight=intended_weight,
                             unintended_weight=unintended_weight, objective=objective,
                             stages=tuple(stages), max_intended_increase=max_intended_increase,
+                            criterion=criterion, nested_tuning=nested_tuning, predict=True,
                             progress=_scaled(progress, 0.05, 0.9))
     result, new_t, new_g = tuned.result, tuned.thresholds, tuned.gains
     extra = {} if tuned.inner_split is None else {"inner_split": tuned.inner_split}
@@ -291,8 +298,24 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
         "constraint": constraint,
         "okf": {"intended_weight": float(result.intended_weight), "constraint": constraint},
         "reach": tuned.reach, "reachable": tuned.reachable, "on_bounds": tuned.on_bounds,
+        "predicted": tuned.predicted,
+        "measured": measured_change(before["kf"], after["current"], protocol),
+        "nested_tuning": nested_tuning if protocol == "nested" else None,
         **extra,
     }
+
+
+def measured_change(kf: dict[str, Any], after: dict[str, Any], protocol: str
+                    ) -> dict[str, Any]:
+    """``{"intended_change", "unintended_change", "honest"}``: the proposal against the KF
+    on the test trials (None where the KF's RMSE is absent or 0); ``honest`` when the search
+    never saw them (the nested protocol)."""
+    def change(key: str) -> float | None:
+        base, value = kf.get(key), after.get(key)
+        return None if not base or value is None else float(value / base - 1.0)
+
+    return {"intended_change": change("intended_rmse"),
+            "unintended_change": change("unintended_rmse"), "honest": protocol == "nested"}
 
 
 def frontier(progress: Progress, session_path: str, decoder_path: str, weights: list[float],

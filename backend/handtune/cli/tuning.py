@@ -18,6 +18,10 @@ from .common import _number, _score_table
 OBJECTIVES = ("pooled", "per-dof")
 DEFAULT_OBJECTIVE = "pooled"
 STAGES = ("latch", "competition")
+# handtune.evaluate's CRITERIA, DEFAULT_CRITERION and NESTED_TUNING, likewise (issue 25).
+CRITERIA = ("tuning", "cv", "cv-bound")
+DEFAULT_CRITERION = "cv-bound"
+NESTED_TUNING = ("inner", "training")
 
 
 def _stage_names(text: str) -> tuple[str, ...]:
@@ -61,6 +65,10 @@ def _tuning_options(p: argparse.ArgumentParser, constraint: bool = True) -> None
                        help="search the intended weight for the largest unintended cut whose "
                             "intended RMSE stays within (1 + X) x the KF's on the tuning "
                             "trials (e.g. 0.05)")
+        p.add_argument("--criterion", choices=CRITERIA, default=DEFAULT_CRITERION,
+                       help="what the limit is held to: the tuning trials' own change, also "
+                            "its cross-validated prediction (cv), or also the upper end of "
+                            f"the prediction's 80 %% interval (default {DEFAULT_CRITERION})")
 
 
 def _parameter_table(dof_names: list[str], thresholds: list, gains: list,
@@ -106,6 +114,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         objective=args.objective,
         stages=args.stages,
         max_intended_increase=args.max_intended_increase,
+        criterion=args.criterion,
+        nested_tuning=args.nested_tuning,
     )
     if args.json:
         print(json.dumps(result, allow_nan=False))
@@ -163,6 +173,7 @@ def _cmd_optimize(args: argparse.Namespace) -> None:
         objective=args.objective,
         stages=args.stages,
         max_intended_increase=args.max_intended_increase,
+        criterion=args.criterion,
     )
     decoder.set_parameters(result.thresholds, result.gains)
     if result.stages is not None:
@@ -242,6 +253,9 @@ def add_evaluate_parser(commands: Any) -> None:
     p.add_argument("--protocol", choices=["paper", "nested"], default="paper")
     p.add_argument("--intended-weight", type=float, default=1.0, metavar="W")
     p.add_argument("--uniform", action="store_true", help="one threshold for all DOFs")
+    p.add_argument("--nested-tuning", choices=NESTED_TUNING, default="inner",
+                   help="nested protocol: tune an inner decoder on half of the training "
+                        "trials (inner, default) or the decoder on its own training trials")
     _tuning_options(p)
     p.set_defaults(func=_cmd_evaluate)
 

@@ -1,6 +1,7 @@
 """The constrained search along the intended weight: :func:`optimize_constrained` finds the
 largest unintended cut whose intended RMSE stays within (1 + X) × the KF's on the scored
-(tuning) trials by a search over the intended weight, each step one
+(tuning) trials, and by default on trials it never saw as the cross-validation predicts
+them (issue 25), by a search over the intended weight, each step one
 :func:`~.dof_search.optimize_parameters` run.
 """
 
@@ -25,6 +26,8 @@ CONSTRAINT_BISECTIONS = 4
 # the upper end of its interval.
 CRITERIA = ("tuning", "cv", "cv-bound")
 DEFAULT_CRITERION = "cv-bound"
+# Why a constrained proposal is not a clean choice (``constraint["fallback"]``; None when it is).
+FALLBACKS = ("no-unintended-cut", "limit-not-met")
 
 
 @one_blas_thread
@@ -44,11 +47,15 @@ def optimize_constrained(
     From ``intended_weight`` the weight is halved while the constraint holds (less weight on
     intended movement cuts more unintended movement) or doubled until it holds, within
     :data:`CONSTRAINT_WEIGHTS`; the step where it starts to hold is then bisected
-    (geometrically, :data:`CONSTRAINT_BISECTIONS` times). Of every optimisation run, the one
-    with the lowest unintended RMSE among those meeting the constraint is returned (the
-    frontier need not be monotonic); when none meets it, the one with the lowest intended
-    RMSE. Its ``constraint`` is ``{"max_intended_increase", "met", "kf_intended_rmse",
-    "intended_change", "weights_tried"}``.
+    (geometrically, :data:`CONSTRAINT_BISECTIONS` times). A weight meets the constraint when
+    its tuned intended RMSE is within the limit and, with ``criterion`` "cv" / "cv-bound",
+    its cross-validated prediction (:class:`~.generalise.FoldPredictor`) or that
+    prediction's upper end is too. Of the weights meeting it, the one with the lowest
+    predicted (with "tuning": tuned) unintended change is returned (the frontier need not be
+    monotonic); :func:`_choose` says what happens when none cuts unintended movement or none
+    meets the limit (``constraint["fallback"]``, :data:`FALLBACKS`). Its ``constraint`` is
+    ``{"max_intended_increase", "met", "kf_intended_rmse", "intended_change",
+    "weights_tried", "criterion", "predicted", "fallback"}``.
     """
     x = float(max_intended_increase)
     if not (np.isfinite(x) and x >= 0):
@@ -58,7 +65,8 @@ def optimize_constrained(
     if criterion not in CRITERIA:
         raise ValueError(f"criterion: expected one of {CRITERIA}, got {criterion!r}")
     started = time.perf_counter()
-    kf = scorer.scores(scorer.kf_output()).intended_rmse
+    kf_scores = scorer.scores(scorer.kf_output())
+    kf = kf_scores.intended_rmse
     if kf is None:
         raise ValueError("max_intended_increase: the scored trials have no intended movement")
     limit = (1.0 + x) * kf
@@ -115,11 +123,10 @@ def optimize_constrained(
                 meeting = mid
             else:
                 failing = mid
-    met = [r for w, r in tried.items() if meets(w)]
-    if met:
-        best = min(met, key=lambda r: (_unintended(r), _intended(r)))
-    else:
-        best = min(tried.values(), key=lambda r: (_intended(r), _unintended(r)))
+    met = [w for w in tried if meets(w)]
+    best_w, fallback = _choose(tried, predicted, met, criterion, limit, x,
+                               kf_scores.unintended_rmse)
+    best = tried[best_w]
     if progress is not None:
         progress(1.0, f"weight {best.intended_weight:.3g} chosen")
     constraint = {
@@ -130,10 +137,47 @@ def optimize_constrained(
         "weights_tried": sorted(tried),
         "criterion": criterion,
         "predicted": _prediction(predictor, predicted, best, options),
+        "fallback": fallback,
     }
     return dataclasses.replace(
         best, constraint=constraint, timing_s=time.perf_counter() - started,
         n_evaluations=sum(r.n_evaluations for r in tried.values()))
+
+
+def _choose(tried: dict[float, OptimizationResult], predicted: dict[float, dict[str, Any] | None],
+            met: list[float], criterion: str, limit: float, x: float, kf_unintended: float | None
+            ) -> tuple[float, str | None]:
+    """The chosen weight, and why when it is not a clean choice (:data:`FALLBACKS`).
+
+    Among the weights meeting the limit, the lowest unintended change against the KF: the
+    cross-validated prediction's where there is one (the tuned trials' own cut is
+    optimistic), else the tuned trials'. A proposal that moves unintended DOFs more than the
+    plain KF is only chosen when every weight meeting the limit does: the least bad, flagged
+    ``"no-unintended-cut"``. When none meets the limit: the one closest to it (its tuned,
+    and with a cross-validated criterion its predicted, excess), flagged ``"limit-not-met"``."""
+    def change(w: float) -> tuple[float, float]:
+        r = tried[w]
+        p = None if criterion == "tuning" else predicted.get(w)
+        if p is not None and p.get("unintended_change") is not None:
+            return (float(p["unintended_change"]), _intended(r))
+        if kf_unintended:
+            return (_unintended(r) / kf_unintended - 1.0, _intended(r))
+        return (0.0, _intended(r))
+
+    if met:
+        best = min(met, key=change)
+        return best, (None if change(best)[0] < 0 or not kf_unintended
+                      else "no-unintended-cut")
+
+    def excess(w: float) -> tuple[float, float]:
+        over = _intended(tried[w]) / limit - 1.0 if limit > 0 else 0.0
+        p = predicted.get(w)
+        if criterion != "tuning" and p is not None:
+            bound = p["interval"][1] if criterion == "cv-bound" else p["intended_change"]
+            over = max(over, bound - x)
+        return (over, _unintended(tried[w]))
+
+    return min(tried, key=excess), "limit-not-met"
 
 
 def _intended(result: OptimizationResult) -> float:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .dof_search import optimize_parameters
+from .objective import OptimizationResult
 from .scoring import TrialScorer
 
 CV_FOLDS = 3
@@ -59,6 +60,7 @@ class FoldPredictor:
         self._kf = scorer.rmse(kf[scorer.window_index])
         self._scorers: dict[int, TrialScorer] = {}
         self._seen: dict[tuple[float, tuple], dict[str, Any]] = {}
+        self.fold_results: dict[tuple[float, tuple], list[OptimizationResult]] = {}
 
     def _fold_scorer(self, f: int) -> TrialScorer:
         if f not in self._scorers:
@@ -79,20 +81,25 @@ class FoldPredictor:
             return self._seen[key]
         scorer = self.scorer
         held = np.empty_like(self._kf)
+        self.fold_results[key] = []
         for f in range(self.k):
             r = optimize_parameters(self._fold_scorer(f), intended_weight=intended_weight,
                                     **options)
+            self.fold_results[key].append(r)
             out = scorer.output(r.thresholds, r.gains, latch=r.latch, competition=r.competition)
             rows = self.fold == f
             held[rows] = scorer.rmse(out[scorer.window_index])[rows]
         intended = scorer.intended
         okf_t = np.where(intended, held, 0.0).sum(axis=1)  # per trial sums of intended RMSE
         kf_t = np.where(intended, self._kf, 0.0).sum(axis=1)
+        okf_u = np.where(intended, 0.0, held).sum(axis=1)  # and of unintended RMSE
+        kf_u = np.where(intended, 0.0, self._kf).sum(axis=1)
         if kf_t.sum() <= 0:
             return None
         rng = np.random.default_rng(self.seed)
         draws = rng.integers(0, len(kf_t), size=(CV_BOOTSTRAP, len(kf_t)))
         ratios = okf_t[draws].sum(axis=1) / np.maximum(kf_t[draws].sum(axis=1), 1e-300) - 1.0
+        ratios_u = okf_u[draws].sum(axis=1) / np.maximum(kf_u[draws].sum(axis=1), 1e-300) - 1.0
         tail = (1.0 - CV_LEVEL) / 2.0
         fold_changes = []
         for f in range(self.k):
@@ -102,6 +109,11 @@ class FoldPredictor:
         result = {
             "intended_change": float(okf_t.sum() / kf_t.sum() - 1.0),
             "interval": [float(np.quantile(ratios, tail)), float(np.quantile(ratios, 1 - tail))],
+            "unintended_change": (float(okf_u.sum() / kf_u.sum() - 1.0) if kf_u.sum() > 0
+                                  else None),
+            "unintended_interval": ([float(np.quantile(ratios_u, tail)),
+                                     float(np.quantile(ratios_u, 1 - tail))]
+                                    if kf_u.sum() > 0 else None),
             "level": CV_LEVEL,
             "folds": self.k,
             "fold_changes": fold_changes,

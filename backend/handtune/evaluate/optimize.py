@@ -30,6 +30,9 @@ from .brent import (
 from .constrained import (
     CONSTRAINT_BISECTIONS,
     CONSTRAINT_WEIGHTS,
+    CRITERIA,
+    DEFAULT_CRITERION,
+    FALLBACKS,
     _intended,  # noqa: F401
     _unintended,  # noqa: F401
     optimize_constrained,
@@ -71,7 +74,10 @@ __all__ = [
     "COMPETITION_BOUNDS",
     "CONSTRAINT_BISECTIONS",
     "CONSTRAINT_WEIGHTS",
+    "CRITERIA",
+    "DEFAULT_CRITERION",
     "DEFAULT_OBJECTIVE",
+    "FALLBACKS",
     "GAIN_BOUNDS",
     "LATCH_LOG_BOUNDS",
     "LATCH_XATOL",
@@ -109,12 +115,14 @@ def optimize_decoder(
     objective: str = DEFAULT_OBJECTIVE,
     stages: tuple[str, ...] = (),
     max_intended_increase: float | None = None,
+    criterion: str = DEFAULT_CRITERION,
 ) -> OptimizationResult:
     """Optimise a trained decoder's thresholds and gains on ``trials`` of its raw session
     (None: the trials it did not train on). The decoder is not changed; apply the result with
     ``decoder.set_parameters(result.thresholds, result.gains)``. ``timing_s`` includes
     preparing the cache. With ``max_intended_increase`` X the intended weight is searched
-    (:func:`optimize_constrained`; ``intended_weight`` is where the search starts)."""
+    (:func:`optimize_constrained`; ``intended_weight`` is where the search starts,
+    ``criterion`` what the limit is held to: :data:`~.constrained.CRITERIA`)."""
     started = time.perf_counter()
     scorer = TrialScorer(decoder, session, trials, window=window)
     options: dict[str, Any] = {
@@ -130,7 +138,8 @@ def optimize_decoder(
     }
     if max_intended_increase is not None:
         result = optimize_constrained(scorer, max_intended_increase,
-                                      intended_weight=intended_weight, **options)
+                                      intended_weight=intended_weight, criterion=criterion,
+                                      **options)
     else:
         result = optimize_parameters(scorer, intended_weight=intended_weight, **options)
     return dataclasses.replace(result, timing_s=time.perf_counter() - started)

@@ -12,7 +12,6 @@ directions no training trial cues disabled, g = 0); OKF = the optimised paramete
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Any
 
@@ -24,21 +23,24 @@ from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, trial_rmse
 from .optimize import (
+    DEFAULT_CRITERION,
     DEFAULT_OBJECTIVE,
     GAIN_BOUNDS,
     THRESHOLD_BOUNDS,
     XATOL,
-    OptimizationResult,
     Progress,
     check_objective,
     objective_value,
-    optimize_decoder,
 )
-from .reach import ReachWindows, bound_report, ensure_reachable, reach_report
 from .scoring import TrialScorer
-from .split import fit_on_split, split_trials
-
-PROTOCOLS = ("paper", "nested")
+from .split import fit_on_split
+from .tuning import (  # noqa: F401  (also importable from here, their former address)
+    NESTED_TUNING,
+    PROTOCOLS,
+    TunedParameters,
+    _transfer,
+    tune_parameters,
+)
 
 
 def _summary(scores: Scores) -> dict[str, Any]:
@@ -162,116 +164,6 @@ def constraint_report(max_intended_increase: float, kf_intended: float | None,
             "intended_change": float(change)}
 
 
-@dataclasses.dataclass(frozen=True)
-class TunedParameters:
-    """Thresholds and gains (D, 2) found for a decoder under a protocol, the search that found
-    them, and for ``nested`` the inner split of the training trials it tuned on."""
-
-    thresholds: np.ndarray
-    gains: np.ndarray
-    result: OptimizationResult
-    inner_split: dict[str, list[int]] | None = None
-    latch: np.ndarray | None = None  # (D,) tuned latching-filter C, NaN off; None: not tuned
-    competition: np.ndarray | None = None  # (D,) tuned competition; None: not tuned
-    reach: list[dict[str, Any]] | None = None  # per cued direction (.reach.reach_report)
-    on_bounds: list[dict[str, Any]] | None = None  # parameters on a search bound
-
-    @property
-    def reachable(self) -> bool:
-        """Every cued direction reaches its cue amplitude and the task's target."""
-        return all(r["reachable"] for r in self.reach or ())
-
-    @property
-    def stages(self) -> dict[str, Any] | None:
-        """JSON form of the tuned stages (None: none tuned)."""
-        if self.latch is None and self.competition is None:
-            return None
-        out: dict[str, Any] = {}
-        if self.latch is not None:
-            out["latch"] = latch_list(self.latch)
-        if self.competition is not None:
-            out["competition"] = [float(c) for c in self.competition]
-        return out
-
-
-@one_blas_thread
-def tune_parameters(
-    decoder: Decoder,
-    session: Session,
-    protocol: str = "paper",
-    *,
-    seed: int = 0,
-    window: float = HOLD_WINDOW,
-    progress: Progress | None = None,
-    **options: Any,
-) -> TunedParameters:
-    """Optimise a trained decoder's parameters under a protocol (``options``: those of
-    :func:`optimize_decoder`, e.g. ``mode``, ``intended_weight``, ``objective``, ``stages``,
-    ``max_intended_increase``: a constraint judged on the tuning trials, the inner test half
-    in the nested protocol).
-
-    ``paper``: search on the trials the decoder did not train on, the ones it is scored on (as
-    the paper did). ``nested``: fit an inner decoder on a seeded half of the training trials,
-    search on the other half, and carry the parameters over to this decoder; its test trials
-    stay untouched, so their score is honest.
-    """
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
-    if protocol == "paper":
-        result = optimize_decoder(decoder, session, None, window=window, progress=progress,
-                                  **options)
-        return TunedParameters(result.thresholds, result.gains, result, latch=result.latch,
-                               competition=result.competition, reach=result.reach,
-                               on_bounds=result.on_bounds)
-    inner_train, inner_test = split_trials(session, seed, trials=decoder.train_trials_)
-    if len(inner_train) == 0 or len(inner_test) == 0:
-        raise ValueError("nested protocol: no movement has 2 or more training trials to split again")
-    try:
-        inner = Decoder(channels=decoder.channels,
-                        exclude=getattr(decoder, "exclude", ())).fit(session, inner_train)
-    except ValueError as exc:
-        raise ValueError(f"nested protocol: the inner training trials {inner_train.tolist()} "
-                         f"cannot train a decoder ({exc})") from None
-    result = optimize_decoder(inner, session, inner_test, window=window, progress=progress,
-                              **options)
-    thresholds, gains = _transfer(result, inner, decoder)
-    split = {"train": inner_train.tolist(), "test": inner_test.tolist()}
-    tuned = (inner.cued_ & decoder.cued_).any(axis=1)  # a DOF whose tuned values carry over
-    latch = competition = None
-    if result.latch is not None:
-        latch = np.where(tuned, result.latch, np.nan)
-    if result.competition is not None:
-        competition = np.where(tuned, result.competition, 0.0)
-    # The refitted decoder's states differ: the carried parameters must still reach every
-    # cued direction on its own training trials (all the tuning has seen).
-    own = TrialScorer(decoder, session, decoder.train_trials_, window=window)
-    windows = ReachWindows(own, window=window)
-    bounds = (options.get("threshold_bounds", THRESHOLD_BOUNDS),
-              options.get("gain_bounds", GAIN_BOUNDS))
-    thresholds, gains, latch, competition, _ = ensure_reachable(
-        own, windows, thresholds, gains, latch, competition, bounds[1])
-    output = own.output(thresholds, gains, latch=latch, competition=competition)
-    names = tuple(session.dof_names)
-    reach = reach_report(windows, output, decoder.cued_, thresholds, gains, names)
-    on_bounds = bound_report(thresholds, gains, decoder.cued_, *bounds, names,
-                             options.get("mode", "per_dof"), reach)
-    return TunedParameters(thresholds, gains, result, split, latch=latch,
-                           competition=competition, reach=reach, on_bounds=on_bounds)
-
-
-def _transfer(
-    result: OptimizationResult, inner: Decoder, outer: Decoder
-) -> tuple[np.ndarray, np.ndarray]:
-    """Parameters tuned on the inner decoder for the refitted one: a direction the inner
-    training trials did not cue but the outer ones do gets the MKF defaults; one the outer
-    trials do not cue stays disabled."""
-    thresholds, gains = default_parameters(outer.cued_)
-    tuned = inner.cued_ & outer.cued_
-    thresholds[tuned] = result.thresholds[tuned]
-    gains[tuned] = result.gains[tuned]
-    return thresholds, gains
-
-
 @one_blas_thread
 def evaluate_session(
     session: Session,
@@ -290,6 +182,8 @@ def evaluate_session(
     objective: str = DEFAULT_OBJECTIVE,
     stages: tuple[str, ...] = (),
     max_intended_increase: float | None = None,
+    criterion: str = DEFAULT_CRITERION,
+    nested_tuning: str = "inner",
 ) -> dict[str, Any]:
     """Split, train, optimise and score one session: the ``handtune evaluate --json`` object.
 
@@ -322,6 +216,8 @@ def evaluate_session(
         "objective": objective,
         "stages": tuple(stages),
         "max_intended_increase": max_intended_increase,
+        "criterion": criterion,
+        "nested_tuning": nested_tuning,
     }
     started = time.perf_counter()
     decoder, train, test = fit_on_split(session, channels=channels, seed=seed)

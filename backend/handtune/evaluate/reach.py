@@ -26,6 +26,8 @@ TASK_TARGET = 0.5  # the hand-matching task's default target (handtune.live.task
 REACH_GAIN_MAX = 10.0
 _SIGNS = (1.0, -1.0)  # columns [positive, negative]
 _TOL = 1e-6  # reaching within this of the required output counts (rounding of the decode)
+COMPETITION_FLOOR = 0.02  # a competition halved below this for reach is switched off
+LATCH_CEILING = 1e4  # a latch C widened past this (the optimiser's largest) is switched off
 
 
 class ReachWindows:
@@ -172,10 +174,12 @@ def bound_report(thresholds: np.ndarray, gains: np.ndarray, cued: np.ndarray,
 def ensure_reachable(
     scorer: TrialScorer, windows: ReachWindows, thresholds: np.ndarray, gains: np.ndarray,
     latch: np.ndarray | None, competition: np.ndarray | None,
-    gain_bounds: tuple[float, float], *, rounds: int = 4,
+    gain_bounds: tuple[float, float], *, rounds: int = 14,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
     """Change a proposal as little as needed for every cued direction to reach its
-    ``windows.required`` on a full decode: a DOF's output stages go off first, then its
+    ``windows.required`` on a full decode: a DOF's output stages yield first, round by
+    round until it reaches (its latch's C × 10, off past :data:`LATCH_CEILING`; then its
+    competition halved, off below :data:`COMPETITION_FLOOR`), then its
     threshold drops to :func:`threshold_limit`, then (at threshold 0) its gain rises to
     :func:`gain_limit`, from ``gain_bounds``' low end up to :data:`REACH_GAIN_MAX` (past the
     search interval if need be: a movement must stay possible). Returns the new (thresholds, gains, latch,
@@ -194,11 +198,16 @@ def ensure_reachable(
         for d, j in zip(*np.nonzero(short)):
             staged = ((latch is not None and not np.isnan(latch[d]))
                       or (competition is not None and competition[d] > 0))
-            if staged:  # the stages alone may hold the output back
-                if latch is not None:
-                    latch[d] = np.nan
-                if competition is not None:
-                    competition[d] = 0.0
+            if staged:  # the stages alone may hold the output back: they yield step by
+                # step (keeping what they cut), the latch first (C x 10: larger steps pass
+                # at once; off past LATCH_CEILING), then competition (halved; off below
+                # COMPETITION_FLOOR)
+                if latch is not None and not np.isnan(latch[d]):
+                    wider = 10.0 * float(latch[d])
+                    latch[d] = wider if wider <= LATCH_CEILING else np.nan
+                elif competition is not None:
+                    half = 0.5 * float(competition[d])
+                    competition[d] = half if half >= COMPETITION_FLOOR else 0.0
                 continue
             required = float(windows.required[d, j])
             peak = windows.peak(state[:, d], d, j)

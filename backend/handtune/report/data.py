@@ -14,22 +14,9 @@ from typing import Any
 from .. import __version__
 from ..evaluate.taskstats import condition_name, offline_verdict
 from .tasks import tasks_of, with_statistics
+from .titles import DOF_TITLES, dof_title  # noqa: F401 - the report's names, from here too
 
 FILTERS = (("kf", "plain KF"), ("mkf", "default MKF"), ("current", "parameters in use"))
-DOF_TITLES = {
-    "thumb_flex": ("Thumb flexion", "flexion", "extension"),
-    "thumb_abd": ("Thumb abduction", "abduction", "adduction"),
-    "index_flex": ("Index flexion", "flexion", "extension"),
-    "middle_flex": ("Middle flexion", "flexion", "extension"),
-    "wrist_flex": ("Wrist flexion", "flexion", "extension"),
-    "wrist_pron": ("Wrist pronation", "pronation", "supination"),
-}
-
-
-def dof_title(name: str) -> tuple[str, str, str]:
-    return DOF_TITLES.get(name, (name, "+", "−"))
-
-
 @dataclasses.dataclass
 class Report:
     """Plain values; ``evaluation`` is ``evaluate_decoder``'s answer (None when the decoder has
@@ -48,6 +35,7 @@ class Report:
     audit_head: dict[str, Any] | None
     audit_check: dict[str, Any]
     events: list[dict[str, Any]]
+    optimisation: dict[str, Any] | None = None  # the latest optimisation job's result
 
     @property
     def participant(self) -> str:
@@ -95,6 +83,8 @@ def collect(store: Any, decoder_id: str, *, evaluation: Mapping[str, Any] | None
         except LookupError:
             session = None
     params = store.params(decoder_id).to_dict()
+    from .optimisation import latest_optimisation  # (it formats with this module's names)
+
     try:
         events = [r for r in store.audit(decoder=decoder_id, kind="event")]
     except TypeError:  # a store without event rows
@@ -106,6 +96,7 @@ def collect(store: Any, decoder_id: str, *, evaluation: Mapping[str, Any] | None
         evaluation_note=evaluation_note,
         tasks=[with_statistics(t) for t in tasks_of(store, decoder_id)],
         audit_head=audit_head(store), audit_check=store.verify_audit(), events=events,
+        optimisation=latest_optimisation(store, decoder_id),
     )
 
 

@@ -22,6 +22,7 @@ from .data import (
     task_title,
     when,
 )
+from .optimisation import FALLBACK_TEXT, bound_rows, optimisation_facts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +81,8 @@ def blocks(report: Report) -> list[Block]:
             Block("table", head=("ver.", "time", "who", "source", "signing key", "sha256"),
                   rows=exported, widths=(0.06, 0.2, 0.16, 0.1, 0.22, 0.26)),
         ]
+    if report.optimisation is not None:
+        out += _optimisation_blocks(report.optimisation)
     out += [
         Block("h2", "Offline metrics on the test trials"),
     ]
@@ -146,6 +149,27 @@ def blocks(report: Report) -> list[Block]:
             "Neuromyoelectric Control of a Dexterous Bionic Arm Using a Modified Kalman "
             "Filter\", University of Utah.")),
     ]
+    return out
+
+
+def _optimisation_blocks(result: dict[str, Any]) -> list[Block]:
+    """The latest optimisation: its promise, prediction and measurement, and its flags."""
+    out = [Block("h2", f"Latest optimisation ({when(result.get('finished'))})"),
+           Block("p", style="muted", text=(
+               "Changes against the plain KF. The prediction cross-validates the search over "
+               "the trials it tuned on (folds by trial): what to expect on new trials. The "
+               "measurement is honest only when the search never saw the test trials (the "
+               "nested protocol).")),
+           Block("facts", rows=optimisation_facts(result))]
+    c = result.get("constraint") or {}
+    if c.get("fallback"):
+        out.append(Block("p", style="warn", text=f"Fallback: {FALLBACK_TEXT[c['fallback']]}."))
+    rows = bound_rows(result)
+    if rows:
+        out += [Block("h3", "Parameters on a search bound, and movements out of reach"),
+                Block("table", head=("DOF", "direction", "parameter", "value", "bound",
+                                     "what it does"),
+                      rows=rows, widths=(0.16, 0.1, 0.1, 0.08, 0.08, 0.48))]
     return out
 
 

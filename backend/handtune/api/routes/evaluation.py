@@ -72,7 +72,7 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
     jobs.submit(job["id"], work.optimize, session_path, decoder_path, body.mode, protocol,
                 int(seed), body.intended_weight, body.unintended_weight, thresholds.tolist(),
                 gains.tolist(), body.objective, list(body.stages), body.max_intended_increase,
-                current.tuned_stages(), on_done=on_done)
+                current.tuned_stages(), body.criterion, body.nested_tuning, on_done=on_done)
     return JSONResponse(job, status_code=202)
 
 
