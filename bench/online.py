@@ -19,8 +19,9 @@ counterbalanced, the participant a :class:`handtune.live.SimulatorSource`.
 Prints, per seed set: the offline figures (Figs. 4-7), Fig. 8 (uniform threshold against the
 plain filter, offline and online) and the four conditions online (the open question), each
 number the median over participants (changes: the median of each participant's own change).
-Takes ~25 CPU-s per participant (61 k ticks): ~3.5 min for one seed set of 2 x 6
-participants on 2 cores, twice that for ``--seeds both``. docs/simulator.md has the results.
+Takes ~10-20 CPU-s per participant (61 k ticks): ~2 min for one seed set of 2 x 6
+participants on 2 cores, twice that for ``--seeds both``. docs/simulator.md has the results;
+bench/product_loop.py is the product's own loop (per-DOF parameters, through the API).
 """
 
 from __future__ import annotations

@@ -240,8 +240,9 @@ def test_virtual_simulator_recording_keeps_what_the_simulator_sent(tmp_path):
                                                        names.index("neural7")])
     assert session.meta["raw"] == {"kept": False,
                                    "reason": "the source gives features, not raw signals"}
-    # The same simulated participant shown the same cue, frame by frame, gives the same frames.
-    source = SimulatorSource(Participant.from_preset("amputee-emg", 4), DOF_NAMES)
+    # The same simulated participant shown the same cue, frame by frame, gives the same frames
+    # (mimicking it: the hand shows the cue).
+    source = SimulatorSource(Participant.from_preset("amputee-emg", 4), DOF_NAMES, mimic=True)
     source.open()
     again = np.stack([source.read(Feedback(k, k, k / 30, cue, cue))
                       for k, cue in enumerate(session.kinematics)])

@@ -7,6 +7,7 @@ reason shown, resume refused while the source cannot be recorded from."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -195,8 +196,10 @@ def test_nonfinite_samples_pause_and_are_never_kept(tmp_path):
     n_nan = sum(len(participant.sent["emg"][k]) for k in range(K, K + 10))
     reason = box["paused"]["reason"]
     assert reason["check"] == "nonfinite" and reason["source_frame"] == K
-    first = len(participant.sent["emg"][K])  # what had come when it paused: frame K's
-    assert f"non-finite: {first} samples of stream" in reason["message"]
+    # what had come when it paused: at least one sample of frame K, at most all the NaN ones
+    # (how many of them the acquisition had pulled depends on the machine's load)
+    counted = re.search(r"non-finite: (\d+) samples of stream", reason["message"])
+    assert counted is not None and 1 <= int(counted.group(1)) <= n_nan, reason["message"]
     assert state["state"] == "saved", state
     session, rec, src = _kept(out)
     assert rec["segments"] == [[0, WARM, UNIT], [UNIT, resume_at, UNIT + 9]]

@@ -18,6 +18,7 @@ model, the API and the live loop use it without the simulator.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -92,3 +93,25 @@ MOVEMENTS_16: tuple[tuple[str, np.ndarray], ...] = MOVEMENTS_13 + _movement_list
         _target(thumb_flex=1.0, index_flex=1.0),
     ]
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingPhases:
+    """The phases of the paper's training session (section 2.5.1): every movement ``trials``
+    times in a block, each a ``ramp_s`` minimum-jerk ramp from rest, a ``hold_s`` hold and a
+    ``ramp_s`` return ("a 0.7 s flexion/extension away from the resting hand position, a 5-s
+    hold-time ..., and then a 0.7-s extension/flexion returning", four repetitions), with
+    ``rest_s`` at rest before each trial and after the last (the paper gives no rest; 2 s).
+
+    The one set of defaults of the simulator's sessions, the recording API and the page (which
+    reads them from ``GET /api/limits``).
+    """
+
+    trials: int = 4
+    ramp_s: float = 0.7
+    hold_s: float = 5.0
+    rest_s: float = 2.0
+
+
+#: The paper's training-session phases (:class:`TrainingPhases`).
+TRAINING = TrainingPhases()

@@ -11,6 +11,7 @@ import { MOVEMENTS, movementWords, phaseWords } from "./cue_words.js";
 import { refreshDecoders, refreshSessions, on, selectDecoder, state } from "./state.js";
 import { decoderLabel } from "./train.js";
 import { signals, refresh as refreshSignals, sourceBody } from "./signals.js";
+import { limits } from "./limits.js";
 import { $, clearError, fmt, guarded, h, progressLine, showError } from "./ui.js";
 
 const POLL_MS = 500;
@@ -25,6 +26,17 @@ function number(id, name, { integer = false } = {}) {
     throw new Error(`${name}: enter a ${integer ? "whole " : ""}number (got “${text}”).`);
   }
   return value;
+}
+
+/** The training session's phases as the server's defaults (GET /api/limits, "record": the
+ * simulator's and the API's one set), in the fields the clinician has not changed. */
+function fillDefaults() {
+  const defaults = limits.record || {};
+  for (const [id, key] of [["#record-trials", "trials"], ["#record-hold", "hold_s"], ["#record-rest", "rest_s"], ["#record-ramp", "ramp_s"]]) {
+    const input = $(id);
+    const value = defaults[key] && defaults[key].default;
+    if (value !== undefined && input.value === input.defaultValue) input.value = input.defaultValue = String(value);
+  }
 }
 
 function requestBody() {
@@ -201,6 +213,7 @@ export function setupRecord() {
   on("decoder", renderRecalibrateOptions);
   on("view", async (view) => {
     if (view !== "record") return;
+    fillDefaults();
     await refreshSignals();
     renderSourceText();
     if (!record.current) {

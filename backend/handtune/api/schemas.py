@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ..decoder.stages import COMPETITION_MAX, LATCH_MAX
 from ..evaluate.optimize import DEFAULT_OBJECTIVE, OBJECTIVES, STAGES
+from ..movements import TRAINING
 from ..params import DEFAULT_LEAK, GAIN_MAX, LEAK_MAX, MODES, THRESHOLD_MAX
 
 Threshold = Annotated[float, Field(ge=0.0, lt=THRESHOLD_MAX, allow_inf_nan=False,
@@ -196,8 +197,8 @@ class SimulateRequest(Strict):
     preset: str = Field("amputee-emg", max_length=64)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     # At most ~240 MB of features (720 channels): the standard 4 x 5 s is ~75 MB.
-    trials: int = Field(4, ge=1, le=8, description="trials per movement")
-    hold_s: float = Field(5.0, gt=0.0, le=10.0, allow_inf_nan=False)
+    trials: int = Field(TRAINING.trials, ge=1, le=8, description="trials per movement")
+    hold_s: float = Field(TRAINING.hold_s, gt=0.0, le=10.0, allow_inf_nan=False)
 
 
 class Traces(BaseModel):

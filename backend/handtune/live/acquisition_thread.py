@@ -242,7 +242,10 @@ class Acquisition:
             self.counts[key] += len(x)
             self._rings[s].push(x)
             updated |= monitor.push(s, x, update=False)
-        if updated:  # once every stream's samples of the block are in
+        # Once every stream's samples of the block are in. A virtual acquisition lives for its
+        # recording and nobody watches its monitor: judging 720 channels per bin was 90 % of
+        # a virtual recording's time (21x real time; issue 24).
+        if updated and self.clock_kind != "virtual":
             monitor.update()
             self.seq += 1
             self._snapshot = {"seq": self.seq, "levels": monitor.levels(),

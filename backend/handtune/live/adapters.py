@@ -160,10 +160,12 @@ class FrameAdapter(_Adapter):
             from ..simulate import Participant  # the simulator only when asked for
 
             participant = Participant.from_preset(spec["preset"], spec["seed"])
+            # The hand shows the cue: the participant mimics it as in a training session
+            # (stream seed s records session s of simulate_session).
             self.source = SimulatorSource(
                 participant, DOF_NAMES, seed=spec.get("stream_seed", 0),
                 reaction=spec.get("reaction_ticks"), correction=spec.get("correction", 0.3),
-                integral=spec.get("integral", 0.0))
+                integral=spec.get("integral", 0.0), mimic=True)
             names, kinds = list(participant.channel_names), list(participant.channel_kinds)
             self._programme = movement_programme(MOVEMENTS_13, rate_hz=FRAME_RATE_HZ)
         self.feature_names, self.feature_kinds = names, kinds

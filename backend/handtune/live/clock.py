@@ -37,15 +37,23 @@ class VirtualClock:
 
     realtime = False
 
+    YIELD_S = 0.005  # wall time between two yields (the interpreter's switch interval)
+
     def __init__(self, start: float = 0.0):
         self._t = float(start)
+        self._yielded = time.perf_counter()
 
     def now(self) -> float:
         return self._t
 
     def wait_until(self, deadline: float, stop: threading.Event) -> bool:
         self._t = max(self._t, float(deadline))
-        time.sleep(0)  # let other threads (a real-time loop) have the interpreter
+        # Let other threads (a real-time loop) have the interpreter now and then: a yield
+        # every tick gave the core away each tick on a busy machine (~0.2 ms a tick).
+        now = time.perf_counter()
+        if now - self._yielded >= self.YIELD_S:
+            time.sleep(0)
+            self._yielded = now
         return stop.is_set()
 
     def advance(self, seconds: float) -> None:

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ..movements import DOF_NAMES, MOVEMENTS_13, movement_label, movement_target
+from ..movements import DOF_NAMES, MOVEMENTS_13, TRAINING, movement_label, movement_target
 from ..session import Session
 from .raw_writer import RawWriter  # noqa: F401 - importable from here as before
 from .source_checks import DEFAULT_SOURCE_TIMEOUT_S, check_source_timeout
@@ -53,10 +53,10 @@ class RecordingConfig:
     ``source_timeout_s``: a source that gives no sample for this long fails the recording."""
 
     movements: tuple[str, ...] = tuple(label for label, _ in MOVEMENTS_13)
-    trials: int = 4
-    ramp_s: float = 0.7
-    hold_s: float = 5.0
-    rest_s: float = 2.0
+    trials: int = TRAINING.trials  # the paper's training session (movements.TRAINING)
+    ramp_s: float = TRAINING.ramp_s
+    hold_s: float = TRAINING.hold_s
+    rest_s: float = TRAINING.rest_s
     order: str = "blocked"
     rate_hz: float = RATE_HZ
     source_timeout_s: float = DEFAULT_SOURCE_TIMEOUT_S

@@ -136,6 +136,11 @@ class SimulatorSource:
         programme: (T, 6) targets to cycle through when no director sets one; None -> rest.
         behaviour: a :class:`handtune.simulate.behaviour.Behaviour`; default the
             participant's ``online_behaviour()``.
+        mimic: the hand shows the cue (a recording, the signal check): the participant
+            mimics the target as in a training session (:class:`handtune.simulate.mimic.
+            CueFollower`, the training session's feature stream), and a participant of
+            stream ``seed`` records session ``seed`` of ``simulate_session``. Otherwise
+            (the task, the Live view) they act on what the hand does.
     """
 
     kind = "simulator"
@@ -151,6 +156,7 @@ class SimulatorSource:
         integral: float | None = None,
         programme: np.ndarray | None = None,
         behaviour: Any = None,
+        mimic: bool = False,
     ):
         from ..simulate.behaviour import Behaviour  # the simulator only when one is built
 
@@ -165,6 +171,7 @@ class SimulatorSource:
         changes = {k: float(v) for k, v in (("correction", correction), ("integral", integral))
                    if v is not None}
         self.behaviour = behaviour.replace(**changes) if changes else behaviour
+        self._lag = None if reaction is None else int(reaction)  # a mimic's, when given
         if reaction is None:
             reaction_s = self.behaviour.reaction_s
             reaction = (participant.lag_samples if reaction_s is None
@@ -176,6 +183,7 @@ class SimulatorSource:
         self.integral = float(self.behaviour.integral)
         self.programme = None if programme is None else np.asarray(programme, dtype=np.float64)
         self.n_channels = int(participant.n_channels)
+        self.mimic = bool(mimic)
         self.controller: Any = None  # the participant's visuomotor loop, once open
         self._stream: Any = None
 
@@ -183,6 +191,16 @@ class SimulatorSource:
         from ..simulate.behaviour import Controller
 
         b, d = self.behaviour, len(self.dof_names)
+        self._full = np.zeros(len(DOF_NAMES))
+        self._moved_key = b""
+        if self.mimic:
+            from ..simulate.mimic import CueFollower
+
+            self._stream = self.participant.stream(seed=self.seed)
+            self.controller = CueFollower(self.participant, seed=self.seed,
+                                          rate_hz=float(self.participant.rate_hz),
+                                          lag=self._lag)
+            return
         if b.wobble == 1.0 and b.involuntary == 1.0:
             self._stream = self.participant.stream(seed=self.seed)
         else:
@@ -194,7 +212,6 @@ class SimulatorSource:
         else:
             self.controller = Controller(b, d, self.reaction, self.participant.rate_hz,
                                          np.random.default_rng(self.seed))
-        self._full = np.zeros(len(DOF_NAMES))
 
     def cue(self, slot: int) -> np.ndarray | None:
         if self.programme is None:
@@ -206,9 +223,22 @@ class SimulatorSource:
             raise SourceError("simulator: read before open")
         d = len(self.dof_names)
         target = np.zeros(d) if feedback.target is None else np.asarray(feedback.target, float)
-        intent = self.controller.step(target, np.asarray(feedback.command, float))
         full = self._full
+        if self.mimic:  # the cue in the participant's DOF order -> the six DOFs' intent
+            full[:] = 0.0
+            full[self._index] = target
+            return self._stream.step(self.controller.step(full))
+        intent = self.controller.step(target, np.asarray(feedback.command, float))
         full[self._index] = intent
+        moved_share = self.behaviour.involuntary_moved
+        if moved_share is not None:  # the DOFs being moved: voluntary drive, not tone
+            moved = self.controller.target != 0
+            key = moved.tobytes()
+            if key != self._moved_key:
+                share = np.full(len(DOF_NAMES), self.behaviour.involuntary)
+                share[self._index[moved]] = moved_share
+                self._stream.set_involuntary(share)
+                self._moved_key = key
         return self._stream.step(full)
 
     def close(self) -> None:

@@ -23,7 +23,11 @@ Modules, one concept each:
   (:class:`Behaviour`, the per-tick :class:`Controller`, the presets'
   :data:`ONLINE_BEHAVIOURS`; docs/simulator.md): what :class:`handtune.live.SimulatorSource`
   runs.
-- :mod:`.paradigm`: the cue (:func:`cue_trajectory`, minimum-jerk trials).
+- :mod:`.mimic`: how a participant mimics a cue in a training session, in batch
+  (:meth:`Participant.respond`) and frame by frame (:class:`~.mimic.CueFollower`: a recording,
+  an LSL participant): one model, the same draws. :mod:`.stream`: the live feature stream.
+- :mod:`.paradigm`: the cue (:func:`cue_trajectory`, minimum-jerk trials; its phases are
+  :data:`handtune.movements.TRAINING`, the one set of defaults).
 - :mod:`.session`: :func:`simulate_session`; :mod:`.cohort`: :func:`simulate_cohort`.
 - :mod:`.raw`: 1 kHz EMG and spike trains (:func:`simulate_raw`, :func:`save_raw`).
 

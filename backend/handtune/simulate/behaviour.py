@@ -19,7 +19,12 @@ they intend (the 6-DOF intent that drives :class:`~.participant.ParticipantStrea
    corrections), an intermittent dead band of ``band`` (no correction while the hand is
    that close), weight ``w`` 1 on the target's DOFs and ``attend`` on the others. When the
    hand does not move at all although the target is away from rest (a threshold's dead
-   zone) the rate is ``push`` times higher.
+   zone) the rate is ``push`` times higher. The error they act on is predicted by an
+   internal model of the hand (share ``predict``; a Smith predictor, Miall, Weir, Wolpert
+   & Stein 1993): the hand is believed to follow ``g`` times their effort with a lag of
+   ``hand_tau_s``; what it does beyond that (noise, co-activation, a wrong gain) is seen
+   ``reaction`` ticks late, the effort not yet visible is predicted now. Without it the
+   loop's 0.6-0.9 s of delay left the correction ringing at ~1.5 rad/s (issue 24).
 3. **Learn.** At the end of each hold they compare what the hand did with the effort that did
    it (means over the hold after ``ramp_s + settle_s``) and move their gain model toward the
    observed gain by ``learn`` (that direction) and ``learn * generalise`` (all others).
@@ -32,7 +37,10 @@ they intend (the 6-DOF intent that drives :class:`~.participant.ParticipantStrea
 ``wobble`` and ``involuntary`` are the shares of the preset's slow multiplicative and
 additive fluctuations (``Preset.wobble_sd``, ``Preset.involuntary_sd``: open-loop mimicry
 without feedback) that remain in the feature stream online; the drift and motor noise above
-replace the rest. All random draws come from the participant's behaviour stream (seed
+replace the rest. On the DOFs the target moves the involuntary share is
+``involuntary_moved``: the voluntary drive and its own noise (drift, motor noise) replace a
+relaxed muscle's fluctuating tone there; the other DOFs keep it (what makes the plain
+filter's other DOFs "not stationary", Fig. 2C). All random draws come from the participant's behaviour stream (seed
 purpose 3), so a run is reproducible.
 
 :meth:`Behaviour.proportional` is the old closed loop (intent = T + correction (T - c) + e),
@@ -58,7 +66,7 @@ class Behaviour:
     ramp_s: float = 0.5  # planned movement time toward a new target
     lead_s: float = 0.3  # lead on the planned ramp (inverse of the hand's lag)
     correction: float = 0.0  # proportional correction on the seen error (per unit gain)
-    integral: float = 1.0  # integral correction rate (1/s, per unit gain)
+    integral: float = 2.0  # integral correction rate (1/s, per unit gain)
     gate_s: float = 0.3  # integral correction starts this long after the planned movement
     band: float = 0.02  # intermittent dead band on the seen error
     attend: float = 0.5  # weight of the corrections on DOFs the target does not move
@@ -80,6 +88,9 @@ class Behaviour:
     spill_sd: float = 0.45  # per-trial co-activation of the DOFs not moved, per unit effort
     wobble: float = 0.0  # share of the preset's slow feature wobble that remains online
     involuntary: float = 1.0  # share of the preset's slow involuntary activity online
+    involuntary_moved: float | None = 0.0  # that share on the DOFs moved (None: the same)
+    predict: float = 1.0  # share of the internal model's prediction in the seen error
+    hand_tau_s: float = 0.45  # the hand's lag in that internal model
 
     @classmethod
     def proportional(cls, correction: float = 0.3, integral: float = 0.0,
@@ -91,7 +102,7 @@ class Behaviour:
             integral=integral, decision_s=(0.0, 0.0), gate_s=0.0, band=0.0, attend=1.0,
             push=1.0, learn=0.0, step=0.0,
             drift_sd=0.0, motor_sd=0.0, tremor_sd=0.0, spill_sd=0.0, wobble=1.0,
-            involuntary=1.0,
+            involuntary=1.0, involuntary_moved=None, predict=0.0,
         )
 
     def replace(self, **changes: Any) -> Behaviour:
@@ -130,8 +141,9 @@ class Controller:
         if self.reaction < 0:
             raise ValueError(f"reaction: expected >= 0 ticks, got {reaction}")
         self._rng = rng
-        # What was seen, a ring of reaction + 1 ticks: [target, command].
-        self._ring = np.zeros((self.reaction + 1, 2, self.n))
+        # What was seen, a ring of reaction + 1 ticks: [target, command, internal model].
+        self._ring = np.zeros((self.reaction + 1, 3, self.n))
+        self._model = np.zeros(self.n)  # effort through the believed hand's lag
         self._slot = 0
         self.gain = np.ones((self.n, 2))
         self.target = np.zeros(self.n)
@@ -173,8 +185,11 @@ class Controller:
         ring = self._ring
         ring[self._slot, 0] = target
         ring[self._slot, 1] = command
+        if b.predict:  # the internal model of the hand, on the effort exerted so far
+            self._model += dt / b.hand_tau_s * (self.effort - self._model)
+            ring[self._slot, 2] = self._model
         self._slot = (self._slot + 1) % len(ring)
-        seen_target, seen = ring[self._slot]  # the oldest entry: seen `reaction` ticks late
+        seen_target, seen, modelled = ring[self._slot]  # the oldest: `reaction` ticks late
         if seen_target.tobytes() != self._target_key:
             if np.max(np.abs(seen_target - self.target)) > b.step:
                 self._new_target(seen_target.copy())
@@ -189,6 +204,14 @@ class Controller:
             s, ds = _min_jerk(tau / b.ramp_s)
             plan = self._start + (self._goal - self._start) * (s + b.lead_s / b.ramp_s * ds)
         error = self.target - seen
+        if b.predict:
+            # A Smith predictor (Miall, Weir, Wolpert & Stein 1993): what the hand does beyond
+            # the internal model (noise, co-activation, a wrong gain) is seen late; the rest
+            # of the error is the effort not yet visible, predicted by the model now.
+            g = np.where(self.effort >= 0, self.gain[:, 0], self.gain[:, 1])
+            disturbance = seen - g * modelled
+            predicted = self.target - disturbance - g * (plan + self._integral)
+            error = (1.0 - b.predict) * error + b.predict * predicted
         if b.band > 0:
             error -= np.minimum(np.maximum(error, -b.band), b.band)
         if tau >= self._correcting and b.integral > 0:

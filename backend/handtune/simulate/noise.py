@@ -41,7 +41,12 @@ class _Noise:
         # participant with visual feedback keeps a share of them, see .behaviour).
         self.sd = np.repeat([preset.wobble_sd * wobble, preset.involuntary_sd * involuntary],
                             _N_DIRECTIONS)
+        self._involuntary_sd = preset.involuntary_sd
         self.state = self.slow.standard_normal(2 * _N_DIRECTIONS)  # stationary start
+
+    def set_involuntary(self, share: np.ndarray) -> None:
+        """(2D,) share of the preset's involuntary activity per direction from now on."""
+        self.sd[_N_DIRECTIONS:] = self._involuntary_sd * np.asarray(share, dtype=np.float64)
 
     def slow_noise(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """(n, 2D) multiplicative and (n, 2D) additive AR(1) fluctuations."""

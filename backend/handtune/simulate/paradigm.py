@@ -12,11 +12,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..movements import MOVEMENTS_13, movement_label, movement_target
+from ..movements import MOVEMENTS_13, TRAINING, movement_label, movement_target
 from ..session import DOF_NAMES
 from .presets import RATE_HZ
 
-RAMP_S = 0.7
+RAMP_S = TRAINING.ramp_s  # the training session's phases: movements.TRAINING
 _N_DOFS = len(DOF_NAMES)
 
 
@@ -98,9 +98,9 @@ def _paradigm(
 
 def cue_trajectory(
     movements: Sequence[str | tuple[str, np.ndarray]] | None = None,
-    trials: int = 4,
-    hold_s: float = 5.0,
-    rest_s: float = 2.0,
+    trials: int = TRAINING.trials,
+    hold_s: float = TRAINING.hold_s,
+    rest_s: float = TRAINING.rest_s,
     rate_hz: float = RATE_HZ,
     *,
     ramp_s: float = RAMP_S,

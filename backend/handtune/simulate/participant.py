@@ -28,14 +28,16 @@ from typing import Any
 
 import numpy as np
 
+from ..movements import TRAINING
 from ..session import DOF_NAMES, Session
 from .behaviour import ONLINE_BEHAVIOURS, Behaviour, Controller
 from .exact import _ACTIVITY_GRID, _INPUT_BITS, _MAX_ACTIVITY, _exponent, _snap, _weight_grid
+from .mimic import mimic_rng, trial_draws
 from .noise import _N_DIRECTIONS, _N_DOFS, _directions, _Noise, _unit_noise
 from .paradigm import RAMP_S, _movements, _paradigm, _render, cue_trajectory
 from .presets import Preset, _preset, _seed_seq
+from .stream import SMOOTH_FRAMES, ParticipantStream
 
-SMOOTH_FRAMES = 9  # 300 ms at 30 Hz
 _CHUNK = 30  # frames per batch step: small products stay on one BLAS thread (no spinning)
 _MAV_PER_RMS2 = 2.0 / np.pi  # (MAV / RMS)^2 of a Gaussian signal
 
@@ -311,18 +313,20 @@ class Participant:
 
         Each trial (cue window ``bounds[i]`` in samples at ``rate_hz``, target ``targets[i]``)
         is followed ``lag_samples`` late plus an onset jitter, with an effort ~ N(1, effort_sd)
-        and a signed co-activation ~ N(0, spill_sd) of every DOF the target does not move.
-        Drawn from session ``seed``; the same for any ``times`` grid.
+        and a signed co-activation ~ N(0, spill_sd) of every DOF the target does not move
+        (:mod:`.mimic`; :class:`~.mimic.CueFollower` is the same, frame by frame). Drawn from
+        session ``seed``; the same for any ``times`` grid.
 
         Returns:
             (len(times), D) intent (may exceed [-1, 1] slightly: extra effort saturates).
         """
         p = self.preset
-        rng = np.random.default_rng(_seed_seq(p, self.seed, 1, seed))
-        n = len(bounds)
-        effort = np.clip(rng.normal(1.0, p.effort_sd, n), 0.4, 1.8)
-        jitter = np.clip(rng.normal(0.0, p.jitter_s, n), -3 * p.jitter_s, 3 * p.jitter_s)
-        spill = np.clip(rng.normal(0.0, p.spill_sd, (n, _N_DOFS)), -0.5, 0.5)
+        rng = mimic_rng(self, seed)
+        # Trial by trial, in the order the live CueFollower draws them (one model, .mimic).
+        draws = [trial_draws(rng, p) for _ in range(len(bounds))]
+        effort = np.array([d[0] for d in draws])
+        jitter = np.array([d[1] for d in draws])
+        spill = np.array([d[2] for d in draws]).reshape(len(bounds), _N_DOFS)
         aims = effort[:, None] * targets + np.where(targets == 0, spill, 0.0)
         shift = self.lag_samples / p.rate_hz + jitter
         return _render(times, bounds, aims, p.rate_hz, ramp_s, shift)
@@ -331,9 +335,9 @@ class Participant:
         self,
         *,
         seed: int = 0,
-        trials: int = 4,
-        hold_s: float = 5.0,
-        rest_s: float = 2.0,
+        trials: int = TRAINING.trials,
+        hold_s: float = TRAINING.hold_s,
+        rest_s: float = TRAINING.rest_s,
         movements: Sequence[str | tuple[str, np.ndarray]] | None = None,
         ramp_s: float = RAMP_S,
     ) -> Session:
@@ -384,37 +388,3 @@ class Participant:
                 "preset_settings": dataclasses.asdict(self.preset),
             },
         }
-
-
-class ParticipantStream:
-    """Live features of a participant, one 30 Hz frame per :meth:`step` (smoothing state and
-    noise streams kept). Stepping through a trajectory equals :meth:`Participant.features`."""
-
-    def __init__(self, participant: Participant, *, seed: int = 0, delay: bool = False,
-                 wobble: float = 1.0, involuntary: float = 1.0):
-        self.participant = participant
-        self.delay = delay
-        p = participant
-        self._noise = _Noise(p.preset, _seed_seq(p.preset, p.seed, 2, seed), wobble,
-                             involuntary)
-        self._total = np.zeros(p.n_channels)
-        self._history = np.zeros((SMOOTH_FRAMES, p.n_channels))
-        self._pending = np.zeros((p.lag_samples if delay else 0, _N_DOFS))
-        self._n = 0
-
-    def step(self, intent: np.ndarray) -> np.ndarray:
-        """(D=6,) intent now -> (C,) feature frame."""
-        x = self.participant._check_intent(intent, 1)
-        if len(self._pending):
-            slot = self._n % len(self._pending)
-            x, self._pending[slot] = self._pending[slot].copy(), x
-        frame = self.participant._frames(x[None, :], self._noise)[0]
-        self._total += frame
-        slot = self._n % SMOOTH_FRAMES
-        if self._n >= SMOOTH_FRAMES:
-            out = (self._total - self._history[slot]) / SMOOTH_FRAMES
-        else:
-            out = self._total / (self._n + 1.0)
-        self._history[slot] = self._total
-        self._n += 1
-        return out

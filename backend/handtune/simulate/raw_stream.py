@@ -1,6 +1,7 @@
 """A simulated participant's raw signals, live: raw EMG at any rate and raw neural voltage at
-30 kHz rendered one 30 Hz frame at a time from what the participant intends, and a
-:class:`CueFollower` that turns the cue the participant *sees* into that intent.
+30 kHz rendered one 30 Hz frame at a time from what the participant intends; the
+:class:`~.mimic.CueFollower` (importable from here) turns the cue the participant *sees* into
+that intent.
 
 This is what a recording test or a demo puts behind a Lab Streaming Layer outlet: the
 participant watches handtune's cue (closed loop), follows it late and with a per-trial effort,
@@ -36,79 +37,14 @@ import numpy as np
 from scipy import signal
 
 from ..features.framing import FrameSchedule
-from ..session import DOF_NAMES
 from .exact import _MAX_ACTIVITY
+from .mimic import CueFollower  # importable from here as before
 from .noise import _directions, _Noise, _unit_noise
 from .participant import Participant
 from .presets import _seed_seq
 
 FAULTS = ("flat", "clipped", "mains50", "mains60", "noisy")
 SPIKE_MS = 1.2  # length of the spike waveform
-
-
-class CueFollower:
-    """A participant following a cue they see, causally (the live form of
-    :meth:`Participant.respond`).
-
-    A trial starts when the seen cue leaves rest. For each trial the follower draws an effort
-    ~ N(1, effort_sd) (clipped to [0.4, 1.8]), an onset jitter ~ N(0, jitter_s) (clipped to
-    +-3 sd) and a co-activation ~ N(0, spill_sd) of every DOF the trial does not move (clipped
-    to +-0.5), and intends ``effort * cue(t - s) + spill * profile(t - s)``, ``s`` = reaction
-    lag + jitter (always > 0), ``profile`` the cue's largest |value| (its ramp from 0 to 1 for
-    the paper's movements), the seen cue interpolated between frames.
-
-    Args:
-        participant: whose lag and variability.
-        seed: the behaviour's random stream.
-        rate_hz: frames per second of :meth:`step`.
-    """
-
-    def __init__(self, participant: Participant, *, seed: int = 0, rate_hz: float = 30.0):
-        p = participant.preset
-        self.participant = participant
-        self.rate_hz = float(rate_hz)
-        self._rng = np.random.default_rng(_seed_seq(p, participant.seed, 5, seed))
-        self._lag = participant.lag_samples / participant.rate_hz * self.rate_hz
-        self._limit = 3 * p.jitter_s * self.rate_hz
-        depth = int(np.ceil(self._lag + self._limit)) + 3
-        self._seen = np.zeros((depth, len(DOF_NAMES)))
-        self._n = 0
-        self._moving = False
-        self._shift = self._lag
-        self._effort = 1.0
-        self._spill = np.zeros(len(DOF_NAMES))
-        self._trial_dofs = np.zeros(len(DOF_NAMES), dtype=bool)
-
-    def step(self, seen: Any) -> np.ndarray:
-        """The cue seen now ((6,), DOF order) -> (6,) intent now."""
-        cue = np.asarray(seen, dtype=np.float64)
-        p = self.participant.preset
-        if cue.any() and not self._moving:  # a trial's cue leaves rest
-            self._effort = float(np.clip(self._rng.normal(1.0, p.effort_sd), 0.4, 1.8))
-            jitter = float(np.clip(self._rng.normal(0.0, p.jitter_s), -3 * p.jitter_s,
-                                   3 * p.jitter_s))
-            self._shift = max(self._lag + jitter * self.rate_hz, 0.5)
-            self._spill = np.clip(self._rng.normal(0.0, p.spill_sd, len(DOF_NAMES)), -0.5, 0.5)
-            self._trial_dofs = cue != 0
-        self._moving = bool(cue.any())
-        depth = len(self._seen)
-        self._seen[self._n % depth] = cue
-        self._n += 1
-        delayed = self._delayed(self._shift)
-        profile = float(np.max(np.abs(delayed)))
-        spill = np.where(self._trial_dofs, 0.0, self._spill)
-        return self._effort * delayed + spill * profile
-
-    def _delayed(self, shift: float) -> np.ndarray:
-        """The seen cue ``shift`` frames ago (linear between frames; rest before the start)."""
-        now = self._n - 1
-        lo = int(np.floor(shift))
-        frac = shift - lo
-        out = np.zeros(len(DOF_NAMES))
-        for k, w in ((now - lo, 1.0 - frac), (now - lo - 1, frac)):
-            if k >= 0 and w:
-                out += w * self._seen[k % len(self._seen)]
-        return out
 
 
 class RawParticipantStream:

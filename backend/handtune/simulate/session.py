@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..movements import TRAINING
 from ..session import Session
 from .paradigm import RAMP_S
 from .participant import Participant
@@ -16,9 +17,9 @@ from .presets import Preset
 def simulate_session(
     preset: str | Preset = "amputee-emg",
     seed: int = 0,
-    trials: int = 4,
-    hold_s: float = 5.0,
-    rest_s: float = 2.0,
+    trials: int = TRAINING.trials,
+    hold_s: float = TRAINING.hold_s,
+    rest_s: float = TRAINING.rest_s,
     movements: Sequence[str | tuple[str, np.ndarray]] | None = None,
     *,
     session: int = 0,

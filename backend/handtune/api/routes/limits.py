@@ -20,6 +20,7 @@ from ..schemas import (
     TrainRequest,
 )
 from .live import StartRequest, TaskRequest
+from .recordings import RecordRequest
 
 router = APIRouter(tags=["limits"])
 
@@ -94,6 +95,7 @@ class LimitsOut(BaseModel):
     live: dict[str, Any]
     task: dict[str, Any]
     session: dict[str, Any] = {}
+    record: dict[str, Any] = {}
 
 
 @router.get("/api/limits", response_model=LimitsOut)
@@ -110,4 +112,5 @@ def get_limits() -> dict[str, Any]:
         "live": field_limits(StartRequest),
         "task": field_limits(TaskRequest),
         "session": text_limits(SessionPatch),
+        "record": field_limits(RecordRequest),  # the training session's phases as defaults
     }

@@ -18,6 +18,7 @@ from ... import services
 from ...live.record_bridge import raw_path
 from ...live.recording import DEFAULT_RAW_MAX_BYTES
 from ...live.source_checks import DEFAULT_SOURCE_TIMEOUT_S, SOURCE_TIMEOUT_RANGE_S
+from ...movements import TRAINING
 from ...store import session_summary
 from ..deps import ActorDep, StoreDep
 from ..errors import ApiError
@@ -41,10 +42,11 @@ class RecordRequest(Strict):
     movements: list[Label] | None = Field(None, min_length=1, max_length=64, description=(
         "labels like 'thumb_flex- index_flex-'; default the paper's 13 (the 12 individuated "
         "directions and the extension of thumb and index together)"))
-    trials: int = Field(4, ge=1, le=20, description="trials per movement")
-    ramp_s: float = Field(0.7, ge=0.1, le=5)
-    hold_s: float = Field(5.0, ge=0, le=30)
-    rest_s: float = Field(2.0, ge=0.3, le=30, description="before each trial and after the "
+    # The phases' defaults are the simulator's and the page's: movements.TRAINING.
+    trials: int = Field(TRAINING.trials, ge=1, le=20, description="trials per movement")
+    ramp_s: float = Field(TRAINING.ramp_s, ge=0.1, le=5)
+    hold_s: float = Field(TRAINING.hold_s, ge=0, le=30)
+    rest_s: float = Field(TRAINING.rest_s, ge=0.3, le=30, description="before each trial and after the "
                           "last (at least 0.3 s: the features' window)")
     order: Literal["blocked", "interleaved"] = Field(
         "blocked", description="blocked: every trial of a movement in a row (the paper); "
