@@ -78,6 +78,54 @@ def test_feature_frames_are_judged_without_mains():
     assert monitor.levels()[1] == pytest.approx(x[-30:, 1].mean(), abs=1e-4)  # the mean
 
 
+
+def test_feature_frames_have_rules_of_their_own():
+    rng = np.random.default_rng(3)
+    t = 60
+    rates = rng.poisson(3.0, (t, 8)) * (10 / 3)  # crossings per 300 ms as Hz: 0, 3.3, 6.7, ...
+    rates[:, 0] = 0.0  # a silent electrode: legitimately 0
+    rates[:, 1] = 10.0  # a steady unit: a constant rate
+    rates[:, 2] = 60.0 + rng.poisson(1.0, t)  # hum crossing the threshold every cycle
+    rates[:, 3] = np.where(np.arange(t) // 2 % 2, 20.0, 0.0)  # runs at the extremes: a count
+    envelopes = 4.0 + rng.gamma(4.0, 0.05, (t, 10))  # MAV floors of about 4 uV
+    envelopes[:, 0] = 0.0  # a dead electrode's MAV
+    envelopes[:, 1] = 3.7  # a frozen feed: a constant envelope
+    envelopes[:, 2] *= 12.0  # a poor contact: the floor far above the others
+    envelopes[:, 3] *= 6.0  # a moving muscle's envelope: above its peers, not noise
+    x = np.concatenate([rates, envelopes], axis=1)
+    kinds = ["neural"] * 8 + ["emg"] * 10
+    channels = [Channel(i, f"f{i}", k, 0, 30.0) for i, k in enumerate(kinds)]
+    monitor = SignalMonitor(channels, [(30.0, False)])
+    monitor.push(0, x)
+    assert monitor.settled
+    assert monitor.flags() == [[], [], ["noisy"], [], [], [], [], [],
+                               ["flat"], ["flat"], ["noisy"], [], [], [], [], [], [], []]
+    assert list(monitor.rules) == ["rate"] * 8 + ["envelope"] * 10
+    # the same signals as raw ones keep the raw rules: the zero and the constant are flat,
+    # the alternating channel sits at its extremes
+    raw = SignalMonitor([Channel(i, f"r{i}", k, 0, 30.0) for i, k in enumerate(kinds)],
+                        [(30.0, True)])
+    raw.push(0, x)
+    assert raw.flags()[0] == ["flat"] and raw.flags()[1] == ["flat"]
+    assert "saturated" in raw.flags()[3]
+
+
+@pytest.mark.parametrize("preset", ["amputee-emg", "amputee-neural", "intact-semg"])
+def test_a_simulated_participant_at_rest_or_moving_is_not_flagged(preset):
+    from handtune.live.adapters import FrameAdapter
+
+    for cued in (np.zeros(len(DOF_NAMES)), None):  # at rest, then going through the movements
+        source = FrameAdapter({"kind": "simulator", "preset": preset, "seed": 0})
+        source.open()
+        monitor = SignalMonitor(source.channels, [(r, source.raw) for r in source.rates])
+        worst, judged = 0, 0
+        for _ in range(240):  # 8 s of frames
+            if monitor.push(0, source.pull(0.0, cued)["frames"]) and monitor.settled:
+                judged += 1
+                worst = max(worst, sum(1 for f in monitor.flags() if f))
+        assert judged == 71  # a second to settle, then ten judgements a second
+        assert worst <= 0.02 * len(source.channels), (preset, cued is None, worst)
+
 # -- a real LSL raw outlet -----------------------------------------------------------------------
 def test_lsl_raw_monitor_flags_the_faulty_channels_only():
     pytest.importorskip("pylsl")

@@ -237,8 +237,9 @@ export function setupLive() {
   on("view", (view) => {
     if (view === "tune" || view === "live" || view === "record") { // record: the hand plays the cue
       loadViewer();
-      if (window.Plotly) {
-        plotly().Plots.resize($("#live-chart"));
+      const chart = $("#live-chart");
+      if (window.Plotly && chart.offsetParent !== null) { // Record shows the hand alone
+        plotly().Plots.resize(chart);
         live.drawn = false; // redraw the kept window once visible
       }
     }

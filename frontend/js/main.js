@@ -2,6 +2,7 @@
 // load sessions and decoders, and open on the main screen — Tune beside the live hand — when a
 // decoder exists, else on Sessions. Views are addressed by the hash (#sessions, #tune, ...).
 
+import { setupAccounts } from "./accounts.js";
 import { askToSignIn, currentAccount, setupAccount, watchActivity } from "./auth.js";
 import { setupAudit } from "./audit.js";
 import { pollDriving, runningDecoder, setupDriving } from "./driving.js";
@@ -23,10 +24,13 @@ import { setupTune, settled } from "./tune.js";
 import { $, $$, clearError, h, showGlobalError } from "./ui.js";
 import { setupWords } from "./words.js";
 
-const VIEWS = ["sessions", "signals", "record", "train", "tune", "evaluate", "live", "report"];
+const VIEWS = ["sessions", "signals", "record", "train", "tune", "evaluate", "live", "report", "accounts"];
+
+// A view whose tab the role is not offered (permissions.js marks it) is not shown either.
+const offered = (view) => VIEWS.includes(view) && !document.getElementById(`tab-${view}`).dataset.refusedRole;
 
 function show(view) {
-  if (!VIEWS.includes(view)) view = state.decoderId ? "tune" : "sessions";
+  if (!offered(view)) view = state.decoderId ? "tune" : "sessions";
   state.view = view;
   document.body.dataset.view = view;
   for (const v of VIEWS) {
@@ -44,11 +48,12 @@ function setupTabs() {
     tab.addEventListener("click", () => { location.hash = `#${tab.dataset.view}`; });
     tab.addEventListener("keydown", (ev) => {
       // Arrow keys move between tabs (WAI-ARIA tabs pattern).
-      const i = tabs.indexOf(tab);
+      const shown = tabs.filter((t) => offered(t.dataset.view));
+      const i = shown.indexOf(tab);
       const next = ev.key === "ArrowRight" ? i + 1 : ev.key === "ArrowLeft" ? i - 1 : null;
       if (next === null) return;
       ev.preventDefault();
-      const target = tabs[(next + tabs.length) % tabs.length];
+      const target = shown[(next + shown.length) % shown.length];
       target.focus();
       location.hash = `#${target.dataset.view}`;
     });
@@ -112,6 +117,7 @@ async function boot() {
   setupLive();
   setupTask();
   setupReport();
+  setupAccounts();
   setupCapabilities();
   setupWords(); // the "?" explanations of the terms the views show
   setupDriving();

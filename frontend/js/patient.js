@@ -99,6 +99,36 @@ function connect() {
   };
 }
 
+// The whole hand in the frame, whatever the screen's shape: the clinician's camera (the same
+// direction, handtune/viewer/server.py) further back and aimed between the fingertips and
+// the wrist, its distance grown as the screen gets narrower (the field of view is vertical,
+// so a narrow screen sees less across). Viser takes these from the address.
+const CAMERA = { lookAt: [0.02, 0.0, 0.02], direction: [0.13, 0.31, 0.16], scale: 1.25, aspect: 1.6 };
+let handBase = null;
+let handAspect = null;
+
+function cameraFor(aspect) {
+  const k = CAMERA.scale * Math.max(1, CAMERA.aspect / Math.max(aspect, 0.3));
+  const at = CAMERA.lookAt;
+  const position = at.map((v, i) => v + k * CAMERA.direction[i]);
+  return {
+    initialCameraLookAt: at.map((v) => v.toFixed(3)).join(","),
+    initialCameraPosition: position.map((v) => v.toFixed(3)).join(","),
+    initialCameraUp: "0,0,1",
+  };
+}
+
+function frameHand() {
+  if (!handBase) return;
+  const stage = document.querySelector(".patient-stage");
+  const aspect = stage.clientWidth / Math.max(1, stage.clientHeight);
+  if (handAspect && Math.abs(aspect / handAspect - 1) < 0.1) return; // about the same shape
+  handAspect = aspect;
+  const target = new URL(handBase);
+  for (const [key, value] of Object.entries(cameraFor(aspect))) target.searchParams.set(key, value);
+  $("patient-hand").src = target.toString();
+}
+
 async function loadHand() {
   try {
     const resp = await fetch("/api/viewer", { credentials: "same-origin" });
@@ -106,7 +136,10 @@ async function loadHand() {
     if (!url) throw new Error("no viewer");
     const target = new URL(url, location.href);
     if (["0.0.0.0", "::", "[::]"].includes(target.hostname)) target.hostname = location.hostname;
-    $("patient-hand").src = target.toString();
+    handBase = target.toString();
+    frameHand();
+    let resized = null;
+    window.addEventListener("resize", () => { clearTimeout(resized); resized = setTimeout(frameHand, 1000); });
     $("patient-hand").hidden = false;
   } catch {
     view.bars = true; // no viewer: the same cue, as a bar per joint

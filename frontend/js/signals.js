@@ -17,7 +17,7 @@ const FLAG_TEXT = {
   flat: "flat: no variance (disconnected or shorted?)",
   saturated: "saturated: stuck at the amplifier's limits (clipping)",
   mains: "mains: 50/60 Hz hum dominates (check the reference and ground)",
-  noisy: "noisy: broadband level far above the other channels (a poor contact?)",
+  noisy: "noisy: far above the other channels of its kind (raw: the broadband level; features: an EMG envelope's floor, or a firing rate of 50 Hz or more) — a poor contact?",
   no_data: "no data: the source has sent no sample for a second or more",
 };
 
@@ -83,20 +83,30 @@ function renderStatus(s) {
   pill.textContent = s ? s.state : "stopped";
   pill.classList.toggle("on", Boolean(running));
   $("#signals-stop").disabled = !running;
+  buildRows(s ? s.channels : []);
+  applyLevels(s ? { levels: s.channels.map((c) => c.level), flags: s.channels.map((c) => c.flags), settled: s.settled } : null);
+  renderSummary();
+}
+
+// The summary line, from the status and the latest levels (a WebSocket message says whether
+// the flags are settled and which are raised, so it changes without a status call).
+function renderSummary() {
+  const s = signals.status;
+  const msg = signals.levels;
   const summary = [];
   if (s && s.source) summary.push(describeSource(s.source));
   if (s && s.channels.length) {
-    const flagged = s.channels.filter((c) => c.flags.length).length;
+    const flags = msg && Array.isArray(msg.flags) && msg.flags.length === s.channels.length ? msg.flags : s.channels.map((c) => c.flags);
+    const settled = msg && typeof msg.settled === "boolean" ? msg.settled : s.settled;
+    const flagged = flags.filter((f) => f && f.length).length;
     const excluded = s.channels.filter((c) => c.excluded).length;
-    summary.push(`${s.channels.length} channels`, s.settled ? `${flagged} flagged` : "settling…", `${excluded} excluded`);
+    summary.push(`${s.channels.length} channels`, settled ? `${flagged} flagged` : "settling…", `${excluded} excluded`);
   }
   if (s && s.no_data) summary.push(`no data for ${fmt(s.last_sample_s, 1)} s`);
   else if (s && s.problem && s.problem.check !== "stall") summary.push(s.problem.message);
   if (s && s.recording) summary.push(`recording ${s.recording}`);
   if (s && s.error) summary.push(`error: ${s.error}`);
   $("#signals-summary").textContent = summary.join(" · ");
-  buildRows(s ? s.channels : []);
-  applyLevels(s ? { levels: s.channels.map((c) => c.level), flags: s.channels.map((c) => c.flags) } : null);
 }
 
 function buildRows(channels) {
@@ -181,6 +191,7 @@ function connect() {
         refresh(); // another source: its channels first
       } else {
         applyLevels(msg);
+        renderSummary();
       }
       if (msg.state && signals.status && msg.state !== signals.status.state) refresh();
     } catch {

@@ -19,7 +19,7 @@ export const GLOSSARY = {
   threshold: ["threshold", "A dead zone: while the estimate times the gain stays below it, the DOF stays at rest. Removes small, involuntary activity; a movement then starts later and rises more steeply."],
   gain: ["gain", "Multiplies the estimate before the threshold: above 1 the participant needs less effort for full range, below 1 more. 0 turns the direction off."],
   deadzone: ["dead zone", "The shaded band on a trace: where the raw estimate must leave it before the DOF moves (the threshold divided by the gain, each direction)."],
-  mode: ["position / velocity", "Position: the output is where the DOF goes, and it returns to rest when the participant relaxes. Velocity: the output is a speed; the DOF stays where it is on relaxing."],
+  mode: ["control mode", "Position: the output is where the DOF goes, and it returns to rest when the participant relaxes. Velocity: the output is a speed; the DOF stays where it is on relaxing. Leaky: a speed that drifts back to rest (at the DOF's leak, 1 per second). Latching: the furthest position reached stays until the output goes the other way."],
   lag: ["lag", "The participant's reaction delay, found from the data: how long after the cue the signals follow. Every score is corrected for it."],
   channels: ["channels", "The recorded signals (nerve firing rates, muscle EMG). Training keeps the ones that best explain the cue, whatever their kind."],
   seed: ["seed", "A number that fixes a random choice, so that the same number gives the same result again (which trials train, which simulated participant)."],

@@ -21,12 +21,14 @@ def _cmd_serve(args: argparse.Namespace) -> None:
     from ..api.server import page_url, redact_access_log
 
     data_dir = resolve_data_dir(args)
-    # A taken port is said before anything is printed or written, in one line with the option.
-    from ..api.server import port_problem
+    # A taken port is said before anything is printed or written, in one line with the option
+    # (or the Makefile's variable) and a port that is free.
     from ..store.datadir import check_data_dir
 
-    problem = port_problem(args.host, args.port, "--port") or (
-        port_problem(args.host, args.viser_port, "--viser-port") if args.viser_port else None)
+    taken = (args.port, args.viser_port)
+    problem = _port_hint(args.host, args.port, "--port", taken) or (
+        _port_hint(args.host, args.viser_port, "--viser-port", taken) if args.viser_port
+        else None)
     if problem:
         raise CommandError(problem)
     if args.audit_key:  # every store this process opens (the first start's too) uses it
@@ -51,6 +53,31 @@ def _cmd_serve(args: argparse.Namespace) -> None:
               "the printed address signs anyone in as admin", file=sys.stderr)
     redact_access_log()
     uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+
+
+# Under make (``make serve``) a port is the variable of the Makefile, not the option.
+MAKE_SETTING = {"--port": "PORT", "--viser-port": "VISER_PORT"}
+
+
+def _port_hint(host: str, port: int, option: str, taken: tuple[int | None, ...]) -> str | None:
+    """None when ``port`` can be bound, else one sentence saying why with a port to use
+    instead: the next one that can be bound and is not the other option's, named the way the
+    caller sets it (``--port 8001``, or ``make serve PORT=8001`` when make runs it)."""
+    from ..api.server import port_problem
+
+    problem = port_problem(host, port, option)
+    if problem is None:
+        return None
+    setting = f"make serve {MAKE_SETTING[option]}=" if os.environ.get("MAKELEVEL") else \
+        f"{option} "
+    why, sep, _ = problem.partition("; start with another one")
+    if not sep:  # not a taken port (e.g. a bad address): no port to suggest
+        return problem.replace(f"another {option}", f"another port ({setting.strip()}...)")
+    free = next((p for p in range(port + 1, min(port + 200, 65536))
+                 if p not in taken and port_problem(host, p, option) is None), None)
+    if free is None:
+        return f"{why}; start with another one ({setting.strip()}...)"
+    return f"{why}; start with another one, e.g. {setting}{free}"
 
 
 def _first_start(data_dir: Path, token: str) -> str:

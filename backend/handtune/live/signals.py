@@ -9,7 +9,11 @@ their absolute phase. The **window** is the last :data:`WINDOW_BINS` bins (1 s);
 is judged on it:
 
 - ``level``: raw streams the RMS about the mean (the signal's units, e.g. uV); feature frames
-  the mean (a MAV or a firing rate);
+  the mean (a MAV or a firing rate).
+
+Each channel is judged by the rules of what it carries (:func:`rules_of`). **Raw signals**
+(``raw``):
+
 - ``flat``: the standard deviation is 0, or below :data:`FLAT_FRACTION` of the median over the
   channels of its kind (at least :data:`MIN_PEERS` of them);
 - ``saturated``: at least :data:`SATURATED_SHARE` of the samples sit at the window's minimum
@@ -18,10 +22,25 @@ is judged on it:
   the channel is not flat;
 - ``mains``: sinusoids at 50 Hz and its harmonics (100, 150 Hz), or 60 Hz and its (120,
   180 Hz), explain at least :data:`MAINS_SHARE` of the variance (least-squares fits over the
-  window; only the harmonics below the Nyquist frequency; raw streams only). ``mains_hz``
-  says which;
+  window; only the harmonics below the Nyquist frequency). ``mains_hz`` says which;
 - ``noisy``: the RMS left after removing the mains fit exceeds :data:`NOISY_FACTOR` times the
   median of that over the non-flat channels of its kind (at least :data:`MIN_PEERS`).
+
+**EMG envelopes** of feature frames (``envelope``; any feature but a neural rate): ``flat`` and
+``saturated`` as above (a MAV of a live electrode is never constant); ``noisy`` when the level
+exceeds :data:`NOISY_ENVELOPE_FACTOR` times the median level of its non-flat peers: noise
+lifts an envelope's floor, while its variation is the participant's activity (a simulated
+participant's movements lift an envelope up to ~5x its peers' median). No ``mains``: the
+features' filters notch it.
+
+**Neural firing rates** of feature frames (``rate``): never ``flat`` (a silent electrode's rate
+is legitimately 0 and a steady unit's constant; check dead electrodes on the raw signal) nor
+``saturated`` (a count repeats its extremes by nature); ``noisy`` when the rate is at least
+:data:`NOISY_RATE_HZ` (a threshold crossed by each cycle of hum) and above
+:data:`NOISY_FACTOR` times the median of its kind's non-zero rates.
+
+A simulated participant at rest or moving (every preset, seeds 0-4) raises none of these on
+its feature frames (tests/test_live_signals.py).
 
 Cost: about ten vector passes over each raw sample and a (n x 12) product for the mains
 projections (bench/recording.py measures it with the recorder).
@@ -44,6 +63,8 @@ FLAT_FRACTION = 0.01
 SATURATED_SHARE = 0.01
 MAINS_SHARE = 0.5
 NOISY_FACTOR = 5.0
+NOISY_ENVELOPE_FACTOR = 10.0  # movement lifts an envelope ~5x over its peers' median
+NOISY_RATE_HZ = 50.0  # a rate's floor for noisy: a threshold crossed by each cycle of hum
 MIN_PEERS = 3
 MAINS_HZ = (50.0, 60.0)
 MAINS_HARMONICS = 3
@@ -208,6 +229,14 @@ def _median_peers(values: np.ndarray, kinds: np.ndarray, mask: np.ndarray) -> np
     return out
 
 
+def rules_of(kind: str, raw: bool) -> str:
+    """Which rules judge a channel: ``raw`` (a raw stream), ``rate`` (a feature frame's neural
+    firing rate) or ``envelope`` (a feature frame's EMG envelope, or any other feature)."""
+    if raw:
+        return "raw"
+    return "rate" if kind == "neural" else "envelope"
+
+
 class SignalMonitor:
     """Levels and flags of every channel of one source.
 
@@ -225,6 +254,8 @@ class SignalMonitor:
         self.streams = [StreamMonitor(rate, len(m), mains=raw)
                         for (rate, raw), m in zip(streams, self._members)]
         self.raw = [raw for _, raw in streams]
+        self.rules = np.array([rules_of(c.kind, self.raw[c.stream]) for c in self.channels],
+                              dtype=object).astype(str)
         self.bins = 0  # bins closed in the first stream: the monitor's clock
         self._levels = np.full(len(self.channels), np.nan)
         self._flags: list[list[str]] = [[] for _ in self.channels]
@@ -245,26 +276,39 @@ class SignalMonitor:
         return bool(closed)
 
     def update(self) -> None:
-        """Judge every channel on its stream's latest window."""
+        """Judge every channel on its stream's latest window, by the rules of what it carries
+        (:func:`rules_of`)."""
         n = len(self.channels)
         std, mean = np.full(n, np.nan), np.full(n, np.nan)
         sat, mains, hz, residual = np.zeros(n), np.zeros(n), np.zeros(n), np.full(n, np.nan)
-        raw = np.zeros(n, dtype=bool)
         ready = np.zeros(n, dtype=bool)
-        for s, (monitor, members) in enumerate(zip(self.streams, self._members)):
+        for monitor, members in zip(self.streams, self._members):
             w = monitor.window()
             if w is None:
                 continue
             std[members], mean[members] = w["std"], w["mean"]
             sat[members], mains[members] = w["saturated"], w["mains"]
             hz[members], residual[members] = w["mains_hz"], w["residual"]
-            raw[members] = self.raw[s]
             ready[members] = monitor.settled
+        rules = self.rules
+        raw, envelope, rate = rules == "raw", rules == "envelope", rules == "rate"
         levels = np.where(raw, std, mean)
-        zero = std == 0
-        flat_peer = _median_peers(std, self.kinds, np.isfinite(std))
-        flat = ready & (zero | (np.isfinite(flat_peer) & (std < FLAT_FRACTION * flat_peer)))
-        noisy_peer = _median_peers(residual, self.kinds, ready & ~flat & np.isfinite(residual))
+        groups = np.char.add(np.char.add(self.kinds.astype(str), ":"), rules.astype(str))
+        # flat: no variance, or far less than the channel's peers; never a firing rate (a
+        # silent electrode's rate is 0, a steady unit's constant)
+        flat_peer = _median_peers(std, groups, np.isfinite(std) & ~rate)
+        flat = ready & ~rate & ((std == 0) | (np.isfinite(flat_peer)
+                                              & (std < FLAT_FRACTION * flat_peer)))
+        # noisy: raw, the RMS left after the mains fit; envelopes and rates, the level (noise
+        # raises an envelope's floor and makes crossings; activity only varies them)
+        spread = np.where(raw, residual, mean)
+        peers = ready & ~flat & np.isfinite(spread) & (~rate | (mean > 0))
+        noisy_peer = _median_peers(spread, groups, peers)
+        factor = np.where(envelope, NOISY_ENVELOPE_FACTOR, NOISY_FACTOR)
+        noisy = np.isfinite(noisy_peer) & (spread > factor * noisy_peer)
+        noisy &= ~rate | (mean >= NOISY_RATE_HZ)
+        saturated = (sat >= SATURATED_SHARE) & ~rate  # a count repeats its extremes by nature
+        mains_on = raw & (mains >= MAINS_SHARE)
         flags: list[list[str]] = []
         for c in range(n):
             f: list[str] = []
@@ -272,11 +316,11 @@ class SignalMonitor:
                 if flat[c]:
                     f.append("flat")
                 else:
-                    if sat[c] >= SATURATED_SHARE:
+                    if saturated[c]:
                         f.append("saturated")
-                    if raw[c] and mains[c] >= MAINS_SHARE:
+                    if mains_on[c]:
                         f.append("mains")
-                    if np.isfinite(noisy_peer[c]) and residual[c] > NOISY_FACTOR * noisy_peer[c]:
+                    if noisy[c]:
                         f.append("noisy")
             flags.append(f)
         self._levels, self._flags = levels, flags

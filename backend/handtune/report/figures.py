@@ -110,10 +110,16 @@ def trial_traces(evaluation: Mapping[str, Any], trial: int = 0) -> bytes | None:
 
 def parameter_bars(params: Mapping[str, Any]) -> bytes:
     """Thresholds and gains in use, per DOF and direction (disabled DOFs hatched)."""
+    return _png(parameter_figure(params))
+
+
+def parameter_figure(params: Mapping[str, Any]) -> Any:
+    """The figure of :func:`parameter_bars`; its legend sits below both panels, clear of
+    every bar (inside the gains panel it covered the last DOF's, wrist pronation's)."""
     dofs = params.get("dofs") or []
     names = [dof_title(d["name"])[0] for d in dofs]
     y = np.arange(len(dofs))
-    fig = _figure(7.0, 0.6 + 0.38 * len(dofs))
+    fig = _figure(7.0, 0.85 + 0.38 * len(dofs))
     axes = fig.subplots(1, 2, sharey=True)
     for ax, field in ((axes[0], "threshold"), (axes[1], "gain")):
         pos = [d[field]["pos"] for d in dofs]
@@ -132,8 +138,9 @@ def parameter_bars(params: Mapping[str, Any]) -> bytes:
         ax.grid(axis="x", color="#e5e7eb")
     axes[0].set_yticks(y, names)
     axes[0].invert_yaxis()
-    axes[1].legend(fontsize=7, loc="lower right")
-    return _png(fig)
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncols=2, frameon=False)
+    return fig
 
 
 def task_boxes(result: Mapping[str, Any]) -> bytes | None:

@@ -81,6 +81,75 @@ class UserRepository:
             rows = c.execute("SELECT * FROM users ORDER BY username").fetchall()
         return [_user_row(r) for r in rows]
 
+    def overview(self) -> list[dict[str, Any]]:
+        """Every account with its ``last_sign_in`` (None: never), ``open_sessions`` and
+        ``tokens`` (unrevoked), by name: the page's accounts table."""
+        with self.db.read() as c:
+            rows = c.execute(
+                "SELECT u.*, (SELECT MAX(created) FROM auth_sessions s WHERE s.username = "
+                "u.username) AS last_sign_in, (SELECT COUNT(*) FROM auth_sessions s WHERE "
+                "s.username = u.username AND s.ended IS NULL) AS open_sessions, (SELECT "
+                "COUNT(*) FROM api_tokens t WHERE t.username = u.username AND t.revoked IS "
+                "NULL) AS tokens FROM users u ORDER BY u.username").fetchall()
+        return [{**_user_row(r), "last_sign_in": r["last_sign_in"],
+                 "open_sessions": r["open_sessions"], "tokens": r["tokens"]} for r in rows]
+
+    def sign_ins(self, username: str, limit: int = 50) -> list[dict[str, Any]]:
+        """An account's browser sessions, newest first: when it signed in, ``with`` what
+        (``password`` or ``token link``), from where, when it was last active, and when and
+        why it ended (None: still open). Never the cookie's hash."""
+        self.get(username)  # 404 for an unknown account
+        with self.db.read() as c:
+            rows = c.execute("SELECT * FROM auth_sessions WHERE username = ? ORDER BY created "
+                             "DESC, id DESC LIMIT ?", (username, int(limit))).fetchall()
+        return [{**{k: v for k, v in _session_row(r).items() if k != "hash"},
+                 "with": "token link" if r["token_id"] else "password"} for r in rows]
+
+    def revoke_tokens(self, username: str, ids: list[str] | None, *, by: By,
+                      reason: str | None = None) -> list[dict[str, Any]]:
+        """Revoke an account's tokens (``ids``; None: every unrevoked one), each audited as
+        ``auth.token_revoked``, and end the sessions opened with them; one transaction. A
+        token of another account, unknown or revoked already: 404 / 409, nothing revoked."""
+        self.get(username)
+        now = utc_now()
+        with self.db.write() as c:
+            rows = c.execute("SELECT * FROM api_tokens WHERE username = ? ORDER BY created, id",
+                             (username,)).fetchall()
+            mine = {r["id"]: r for r in rows}
+            if ids is None:
+                chosen = [r for r in rows if r["revoked"] is None]
+            else:
+                chosen = []
+                for ident in dict.fromkeys(ids):
+                    if ident not in mine:
+                        raise NotFound("token", ident)
+                    if mine[ident]["revoked"] is not None:
+                        raise Refused(409, f"token {ident!r} was revoked at "
+                                           f"{mine[ident]['revoked']}")
+                    chosen.append(mine[ident])
+            for r in chosen:
+                c.execute("UPDATE api_tokens SET revoked = ? WHERE id = ?", (now, r["id"]))
+                self.audit.event(c, now, "auth.token_revoked", reason=reason,
+                                 old={"id": r["id"], "name": r["name"], "owner": username},
+                                 **{**by, "note": _join(by.get("note"), f"account {username}")})
+                for s in c.execute("SELECT id FROM auth_sessions WHERE token_id = ? AND ended "
+                                   "IS NULL", (r["id"],)).fetchall():
+                    self._end(c, now, s["id"], "token revoked")
+        return [self.token(r["id"]) for r in chosen]
+
+    def end_sessions(self, username: str, *, by: By, reason: str | None = None,
+                     keep: str | None = None) -> int:
+        """Sign an account out everywhere (its open sessions but ``keep``), each audited as
+        ``auth.logout``; returns how many ended."""
+        self.get(username)
+        now = utc_now()
+        with self.db.write() as c:
+            before = c.execute("SELECT COUNT(*) FROM auth_sessions WHERE username = ? AND ended "
+                               "IS NULL AND id IS NOT ?", (username, keep)).fetchone()[0]
+            self._end_sessions(c, now, username, "signed out by an administrator", by,
+                               keep=keep, audit_reason=reason)
+        return before
+
     def get(self, username: str) -> dict[str, Any]:
         with self.db.read() as c:
             row = c.execute("SELECT * FROM users WHERE username = ?", (username,)).fetchone()
@@ -297,13 +366,13 @@ class UserRepository:
                   "NULL", (now, reason, ident))
 
     def _end_sessions(self, c: sqlite3.Connection, now: str, username: str, reason: str,
-                      by: By, keep: str | None = None) -> None:
+                      by: By, keep: str | None = None, audit_reason: str | None = None) -> None:
         rows = c.execute("SELECT id FROM auth_sessions WHERE username = ? AND ended IS NULL",
                          (username,)).fetchall()
         for r in rows:
             if r["id"] != keep:
                 self._end(c, now, r["id"], reason)
-                self.audit.event(c, now, "auth.logout", reason=reason,
+                self.audit.event(c, now, "auth.logout", reason=audit_reason or reason,
                                  old={"session": r["id"], "account": username}, **by)
 
 

@@ -299,7 +299,19 @@ def get_task(task_id: str, request: Request, store: StoreDep) -> dict[str, Any]:
     and per condition the intended and unintended RMSE and the hold duration, after one lag
     alignment for all conditions, and ``result.statistics``: the paper's tests per metric
     with a verdict per pair of conditions (``handtune.evaluate.taskstats``). A finished task
-    is kept in the store for the report and the CSV export."""
-    from ...report import record_task
+    is kept in the store for the report and the CSV export, and answered from there once the
+    live services no longer know it (after a restart)."""
+    from ...errors import Refused
+    from ...report import record_task, stored_task, with_statistics
 
-    return record_task(store, _live(request).task(task_id))
+    bridge = getattr(request.app.state, "live", None)
+    if bridge is not None:
+        try:
+            return record_task(store, bridge.task(task_id))
+        except Refused as exc:
+            if exc.status != 404:
+                raise
+    stored = stored_task(store, task_id)
+    if stored is None:
+        raise ApiError(404, f"task {task_id!r}: no such task")
+    return with_statistics(stored)
