@@ -135,6 +135,9 @@ def test_no_control_offered_is_refused(browser, live_server, api, role):  # noqa
             if role != "admin":
                 assert me["refused"]["POST /api/audit/acknowledge"] == "admin"
             expect(page.locator("#driving")).to_be_visible(timeout=30_000)
+            # the live bar says what the banner says: one poll feeds both (the loop was started
+            # through the API, so only the poll can tell the page)
+            expect(page.locator("#live-state")).to_contain_text("running", timeout=10_000)
             used = 0
             for view in VIEWS:
                 _open(page, view)

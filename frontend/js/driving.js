@@ -1,10 +1,11 @@
-// Which decoder drives the hand, on every view (GET /api/live, every second): a green banner
+// Which decoder drives the hand, on every view (GET /api/live, every second, also sent to the
+// live bar as the "live" event): a green banner
 // while a loop runs, red at once when the loop holds the hand at rest in a fault (with Resume
 // and Stop), and in Tune a persistent notice when the decoder being edited is not the one
 // driving the hand, with a one-click switch to it.
 
 import { get, post } from "./api.js";
-import { on, selectDecoder, state } from "./state.js";
+import { emit, on, selectDecoder, state } from "./state.js";
 import { decoderLabel } from "./train.js";
 import { $, guarded, versionWords } from "./ui.js";
 
@@ -44,12 +45,13 @@ function render() {
 }
 
 export async function pollDriving() {
+  let status;
   try {
-    driving.status = await get("/api/live");
+    status = await get("/api/live");
   } catch {
     return; // the global error banner reports a server that does not answer
   }
-  render();
+  emit("live", status); // one answer for the banner and the live bar: they never disagree
 }
 
 /** At boot: open the running decoder when a loop drives the hand. */
@@ -65,14 +67,13 @@ export function setupDriving() {
     }));
   $("#driving-resume").addEventListener("click", (ev) =>
     guarded(ev.currentTarget, "global-error", async () => {
-      driving.status = await post("/api/live/resume", {});
-      render();
+      emit("live", await post("/api/live/resume", {}));
     }));
   $("#driving-stop").addEventListener("click", (ev) =>
     guarded(ev.currentTarget, "global-error", async () => {
-      driving.status = await post("/api/live/stop", {});
-      render();
+      emit("live", await post("/api/live/stop", {}));
     }));
+  on("live", (status) => { driving.status = status; render(); });
   on("decoder", render);
   on("decoders", render);
   setInterval(pollDriving, POLL_MS);

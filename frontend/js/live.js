@@ -6,7 +6,7 @@
 import { get, post } from "./api.js";
 import { COLORS, CONFIG, axisRef, plotly, stackedLayout } from "./charts.js";
 import { askReason } from "./reason.js";
-import { state, on } from "./state.js";
+import { emit, state, on } from "./state.js";
 import { flushTraces, setupTraces } from "./traces.js";
 import { term } from "./words.js";
 import { $, clearError, fmt, guarded, h, showError, versionWords } from "./ui.js";
@@ -191,7 +191,7 @@ function renderStatus(s) {
 
 async function pollStatus() {
   try {
-    renderStatus(await get("/api/live"));
+    emit("live", await get("/api/live"));
     clearError("live-stats-error");
   } catch (err) {
     showError("live-stats-error", err);
@@ -206,7 +206,7 @@ async function start(button) {
   if (!reason) return undefined;
   await guarded(button, "live-error", async () => {
     const answer = await post("/api/live/start", { decoder: state.decoderId, source: sourceBody(), reason });
-    renderStatus(answer && answer.state ? answer : await get("/api/live"));
+    emit("live", answer && answer.state ? answer : await get("/api/live"));
     connect();
   });
 }
@@ -214,7 +214,7 @@ async function start(button) {
 async function stop(button) {
   await guarded(button, "live-error", async () => {
     const answer = await post("/api/live/stop", {});
-    renderStatus(answer && answer.state ? answer : await get("/api/live"));
+    emit("live", answer && answer.state ? answer : await get("/api/live"));
   });
 }
 
@@ -248,5 +248,5 @@ export function setupLive() {
   connect();
   setupTraces(live);
   drawTraces();
-  setInterval(() => { if (state.view === "live" || state.view === "tune") pollStatus(); }, 2000);
+  on("live", renderStatus); // the banner's poll (driving.js), so both show the same state
 }
