@@ -5,10 +5,9 @@ competition, leak of the leaky mode, lock, link), one frozen :class:`ParamSet` p
 
 This module is the one place for the parameters' defaults, modes and bounds: the store persists
 a :class:`ParamSet`, the API's schemas and ``GET /api/limits`` derive from :func:`limits`, the
-live loop's snapshots and the decoder file are built from it. The filter and ``modify`` see a
-set as two (D, 2) arrays; a disabled DOF has gains 0 there
-(:func:`handtune.decoder.effective_gains`). Every leaf has a dotted path, e.g.
-``"thumb_flex.threshold.pos"``, used in the audit log.
+live loop's snapshots and the decoder file are built from it. ``modify`` sees a set as two
+(D, 2) arrays, a disabled DOF with gains 0 (:func:`handtune.decoder.effective_gains`). Every
+leaf has a dotted path, e.g. ``"thumb_flex.threshold.pos"``, used in the audit log.
 """
 
 from __future__ import annotations
@@ -20,12 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .decoder import (
-    DEFAULT_GAIN,
-    DEFAULT_THRESHOLD,
-    default_parameters,
-    effective_gains,
-)
+from .decoder import DEFAULT_GAIN, DEFAULT_THRESHOLD, default_parameters, effective_gains
 from .decoder.stages import COMPETITION_MAX, LATCH_MAX
 
 if TYPE_CHECKING:  # only a type here; the parameter model imports with numpy alone

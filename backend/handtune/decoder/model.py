@@ -10,19 +10,17 @@ from typing import Any
 import numpy as np
 
 from ..session import CHANNEL_KINDS, DOF_NAMES, Session
+from .document import Document, checked_stages, finite
 from .kalman import KalmanFilter
 from .lag import estimate_lag
 from .modify import default_parameters, modify, state_bounds
 from .selection import select_channels
-from .stages import COMPETITION_MAX, latch_array, latch_list
 from .step import DecoderStepper
 from .threads import blas_threads, one_blas_thread
 
 DECODER_FORMAT = "handtune-decoder"
 DECODER_VERSION = 1
 MAX_LAG_SAMPLES = 10_000  # a reaction lag of minutes is no lag
-MAX_MAGNITUDE = 1e15  # of any stored number: features are uV or Hz, their covariances squared
-MAX_INDEX = 2**62  # trial and channel indices (SQLite's and numpy's integers hold them)
 
 
 def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +183,7 @@ class Decoder:
         """Keep tuned output stages with the decoder file (docs/design.md, "Output stages"):
         ``{"latch": [C or None per DOF], "competition": [c per DOF]}`` (either optional), or
         None. Stored and checked only; the live loop takes stages from parameter sets."""
-        self.stages_ = _checked_stages(stages, len(self.dof_names_))
+        self.stages_ = checked_stages(stages, len(self.dof_names_))
         return self
 
     # -- persistence ------------------------------------------------------------------------
@@ -228,7 +226,7 @@ class Decoder:
         version = data.get("version")
         if type(version) is not int or version != DECODER_VERSION:
             raise ValueError(f"decoder: version {version!r} is not {DECODER_VERSION}")
-        doc = _Document(data)
+        doc = Document(data)
         dof_names = doc.names("dof_names", allowed=DOF_NAMES)
         kinds = doc.names("channel_kinds", unique=False, allowed=CHANNEL_KINDS)
         d, n_channels = len(dof_names), len(kinds)
@@ -257,7 +255,7 @@ class Decoder:
         decoder.cued_ = doc.flags("cued", (d, 2))
         timings = doc.get("timings_s", {})
         if not isinstance(timings, dict) or not all(
-            isinstance(key, str) and _finite(value, 0.0, 1e6) for key, value in timings.items()
+            isinstance(key, str) and finite(value, 0.0, 1e6) for key, value in timings.items()
         ):
             raise ValueError("decoder: timings_s: expected an object of seconds in [0, 1e6]")
         decoder.timings_ = {key: float(value) for key, value in timings.items()}
@@ -268,7 +266,7 @@ class Decoder:
         kalman = doc.get("kalman")
         if not isinstance(kalman, dict):
             raise ValueError("decoder: kalman: expected an object with A, W, H and Q")  # noqa: TRY004
-        matrices = [_Document(kalman, "kalman.").array(m, shape)
+        matrices = [Document(kalman, "kalman.").array(m, shape)
                     for m, shape in (("A", (d, d)), ("W", (d, d)), ("H", (k, d)), ("Q", (k, k)))]
         with np.errstate(all="ignore"):  # judged by the result below
             decoder.kf_ = KalmanFilter.from_matrices(*matrices)
@@ -292,120 +290,3 @@ class Decoder:
         except RecursionError:
             raise ValueError("decoder: not valid JSON: nested too deeply") from None
         return cls.from_dict(data)
-
-
-def _checked_stages(stages: Any, n_dofs: int) -> dict[str, Any] | None:
-    """Tuned stages in their JSON form, checked; None stays None."""
-    if stages is None:
-        return None
-    if not isinstance(stages, dict) or not set(stages) <= {"latch", "competition"}:
-        raise ValueError("stages: expected an object with latch and/or competition")
-    out: dict[str, Any] = {}
-    if stages.get("latch") is not None:
-        values = stages["latch"]
-        if not isinstance(values, list) or not all(
-                v is None or _finite(v, -np.inf, np.inf) for v in values):
-            raise ValueError("stages: latch: expected a list of numbers or null")
-        out["latch"] = latch_list(latch_array(values, n_dofs))
-    if stages.get("competition") is not None:
-        values = stages["competition"]
-        if not isinstance(values, list) or len(values) != n_dofs or not all(
-                _finite(v, 0.0, COMPETITION_MAX) for v in values):
-            raise ValueError(f"stages: competition: expected {n_dofs} numbers in "
-                             f"[0, {COMPETITION_MAX}]")
-        out["competition"] = [float(v) for v in values]
-    return out
-
-
-def _finite(value: Any, low: float, high: float) -> bool:
-    """A JSON number (not a bool) in [low, high]; a Python int of any size is fine to test."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    try:
-        return low <= float(value) <= high
-    except OverflowError:
-        return False
-
-
-class _Document:
-    """Typed reads of a decoder document's fields; each error names the field."""
-
-    def __init__(self, data: dict[str, Any], prefix: str = ""):
-        self._data, self._prefix = data, prefix
-
-    def _fail(self, key: str, problem: str) -> ValueError:
-        return ValueError(f"decoder: {self._prefix}{key}: {problem}")
-
-    def get(self, key: str, *default: Any) -> Any:
-        if key in self._data:
-            return self._data[key]
-        if default:
-            return default[0]
-        raise self._fail(key, "missing")
-
-    def integer(self, key: str, low: int = 0, high: int = MAX_INDEX) -> int:
-        value = self.get(key)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self._fail(key, f"expected an integer, got {str(value)[:40]!r}")
-        if not low <= value <= high:
-            raise self._fail(key, f"{str(value)[:40]} is outside [{low}, {high}]")
-        return value
-
-    def number(self, key: str, low: float, high: float) -> float:
-        value = self.get(key)
-        if not _finite(value, -np.inf, np.inf) or not np.isfinite(float(value)):
-            raise self._fail(key, f"expected a finite number, got {str(value)[:40]!r}")
-        if not low <= float(value) <= high:
-            raise self._fail(key, f"{value} is outside [{low}, {high}]")
-        return float(value)
-
-    def integers(self, key: str, high: int | None = None, empty_ok: bool = True) -> np.ndarray:
-        """Distinct non-negative integers (below ``high``)."""
-        values = self.get(key)
-        if not isinstance(values, list) or not all(
-            isinstance(v, int) and not isinstance(v, bool) for v in values
-        ):
-            raise self._fail(key, "expected a list of integers")
-        if not values and not empty_ok:
-            raise self._fail(key, "empty")
-        high = MAX_INDEX if high is None else high
-        if any(v < 0 or v >= high for v in values):
-            raise self._fail(key, f"values must be in [0, {high})")
-        if len(set(values)) != len(values):
-            raise self._fail(key, "repeated values")
-        return np.asarray(values, dtype=np.int64)
-
-    def names(self, key: str, unique: bool = True,
-              allowed: tuple[str, ...] | None = None) -> tuple[str, ...]:
-        values = self.get(key)
-        if not isinstance(values, list) or not values or not all(
-            isinstance(v, str) and v for v in values
-        ):
-            raise self._fail(key, "expected a non-empty list of names")
-        if unique and len(set(values)) != len(values):
-            raise self._fail(key, "repeated names")
-        if allowed is not None and not set(values) <= set(allowed):
-            raise self._fail(key, f"unknown {sorted(set(values) - set(allowed))}, "
-                                  f"expected {list(allowed)}")
-        return tuple(values)
-
-    def array(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
-        value = self.get(key)
-        try:
-            array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError, OverflowError):
-            raise self._fail(key, f"expected a {shape} array of numbers") from None
-        if array.shape != shape:
-            raise self._fail(key, f"shape {array.shape}, expected {shape}")
-        if not np.all(np.isfinite(array)):
-            raise self._fail(key, f"{int(np.sum(~np.isfinite(array)))} non-finite values")
-        if np.any(np.abs(array) > MAX_MAGNITUDE):
-            raise self._fail(key, f"values beyond +-{MAX_MAGNITUDE:g}")
-        return array
-
-    def flags(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
-        value = self.get(key)
-        array = np.asarray(value, dtype=object)
-        if array.shape != shape or not all(isinstance(v, bool) for v in array.flat):
-            raise self._fail(key, f"expected a {shape} array of true/false")
-        return array.astype(bool)
