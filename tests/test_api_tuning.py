@@ -101,6 +101,39 @@ def test_frontier_with_stages_and_objective(served):
         result["points"][1]["stages"]["competition"]
 
 
+def test_frontier_compares_the_stages_curve(served):
+    # issue 25: compare_stages adds a second curve, the same weights with the stages tuned
+    c, did = served
+    r = c.post(f"/api/decoders/{did}/frontier", json={
+        "weights": [0.5, 2.0], "compare_stages": ["latch", "competition"]})
+    assert r.status_code == 202, r.text
+    job = wait_job(c, r.json()["id"], timeout=300)
+    assert job["state"] == "done", job
+    result = job["result"]
+    assert result["compare_stages"] == ["latch", "competition"] and result["stages"] == []
+    today, staged = result["points"], result["stages_points"]
+    assert [p["intended_weight"] for p in staged] == [p["intended_weight"] for p in today]
+    assert set(staged[0]) == set(today[0])
+    assert all(p["stages"] is None for p in today)
+    assert all(set(p["stages"]) == {"latch", "competition"} for p in staged)
+    assert all(p["intended_rmse"] > 0 and p["unintended_rmse"] >= 0 for p in staged)
+    # a point of the stages' curve applies with its stages: index len(points) + k
+    r = c.post(f"/api/decoders/{did}/params/apply", json={"job": job["id"],
+                                                          "point": len(today) + 1})
+    assert r.status_code == 200, r.text
+    dofs = r.json()["dofs"]
+    assert [d["competition"] for d in dofs] == staged[1]["stages"]["competition"]
+    assert [d["threshold"]["pos"] for d in dofs] == [t[0] for t in staged[1]["thresholds"]]
+    rows = c.get("/api/audit", params={"decoder": did}).json()
+    assert any("with stages" in (row.get("reason") or "") for row in rows)
+    too_far = c.post(f"/api/decoders/{did}/params/apply",
+                     json={"job": job["id"], "point": len(today) + len(staged)})
+    assert too_far.status_code == 422 and "stages_points" in too_far.text
+    for body in ({"compare_stages": ["latch", "latch"]}, {"compare_stages": ["brake"]}):
+        r = c.post(f"/api/decoders/{did}/frontier", json=body)
+        assert r.status_code == 422, (body, r.text)
+
+
 def test_stage_fields_of_the_parameters(served):
     c, did = served
     base = f"/api/decoders/{did}/params"

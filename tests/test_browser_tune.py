@@ -79,6 +79,12 @@ def test_pick_and_apply_a_frontier_point(browser, live_server, api):  # noqa: F8
         page.click("#frontier-button")
         points = page.locator("#frontier-chart .scatterlayer .trace").first.locator(".point")
         expect(points).to_have_count(2, timeout=60_000)
+        # beside today's curve, the same weights with latch and competition (issue 25)
+        legend = page.locator("#frontier-chart .legendtext")
+        expect(legend.filter(has_text="today's parameters")).to_be_visible()
+        expect(legend.filter(has_text="with latch and competition")).to_be_visible()
+        staged = page.locator("#frontier-chart .scatterlayer .trace").nth(1).locator(".point")
+        expect(staged).to_have_count(2)
         points.first.scroll_into_view_if_needed()
         box = points.first.bounding_box()
         x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2

@@ -204,6 +204,24 @@ def test_frontier_json(capsys, never_cued_file):
         main(["frontier", str(never_cued_file), "--weights", "1,x"])
 
 
+def test_frontier_compare_stages(capsys, never_cued_file):
+    # issue 25: --compare-stages adds the stages' curve beside today's, same weights
+    base = ["frontier", str(never_cued_file), "--channels", "10", "--weights", "0.5,2"]
+    result = run_json(capsys, [*base, "--json", "--compare-stages", "latch,competition"])
+    assert [p["intended_weight"] for p in result["stages_points"]] == [0.5, 2.0]
+    assert result["compare_stages"] == ["latch", "competition"]
+    assert set(result["stages_points"][0]) == set(result["points"][0])
+    assert all(set(p["stages"]) == {"latch", "competition"} for p in result["stages_points"])
+    assert all(p["stages"] is None for p in result["points"]) and no_nan(result)
+    assert "stages_points" not in run_json(capsys, [*base, "--json"])  # default unchanged
+    assert main([*base, "--compare-stages", "competition"]) == 0
+    out = capsys.readouterr().out
+    assert "with competition tuned too" in out and "Δ unintended" in out
+    assert out.count("beats KF") == 2
+    with pytest.raises(SystemExit):
+        main([*base, "--compare-stages", "brake"])
+
+
 def test_evaluate_decoder_for_the_api(never_cued_file):
     from handtune.session import load_session
 

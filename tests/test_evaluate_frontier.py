@@ -101,3 +101,32 @@ def test_refine_bisects_towards_a_point_that_beats_the_kf():
     assert [p["intended_weight"] for p in via_frontier["points"]] == weights
     with pytest.raises(ValueError, match="refine"):
         frontier_points(scorer, refine=-1)
+
+
+def test_stages_curve_beside_todays(setup):
+    # issue 25 scope 3: the same weights tuned with latch and competition, beside today's
+    session, decoder, test = setup
+    weights = (0.5, 1.0, 2.0)
+    seen = []
+    result = frontier(decoder, session, test, weights=weights,
+                      compare_stages=("latch", "competition"),
+                      progress=lambda f, m: seen.append((f, m)))
+    today = frontier(decoder, session, test, weights=weights)
+    assert "stages_points" not in today and "compare_stages" not in today  # default unchanged
+    assert result["points"] == today["points"]  # today's curve as it was
+    assert result["compare_stages"] == ["latch", "competition"]
+    staged = result["stages_points"]
+    assert [p["intended_weight"] for p in staged] == list(weights)
+    assert set(staged[0]) == set(result["points"][0])  # the same point shape
+    assert all(set(p["stages"]) == {"latch", "competition"} for p in staged)
+    assert all(p["stages"] is None for p in result["points"])
+    # the stages pay somewhere: lower unintended RMSE at some weight than today's point
+    cuts = [t["unintended_rmse"] - s["unintended_rmse"] for t, s in zip(today["points"], staged)]
+    assert max(cuts) > 1e-3, cuts
+    assert any(c > 0 for p in staged for c in p["stages"]["competition"])
+    # progress runs once over both curves, the second labelled
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
+    assert any(m.startswith("with stages: ") for f, m in seen if f > 0.5)
+    with pytest.raises(ValueError, match="stages"):
+        frontier(decoder, session, test, weights=weights, compare_stages=("brake",))

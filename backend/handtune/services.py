@@ -185,11 +185,18 @@ def job_base_version(store: Store, job_id: str) -> int | None:
     return version if isinstance(version, int) and not isinstance(version, bool) else None
 
 
+def frontier_points(result: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """A frontier job's points as ``point`` indexes them: today's curve, then the stages'
+    curve (``stages_points``, when the job compared it)."""
+    return [*result["points"], *(result.get("stages_points") or [])]
+
+
 def job_stages(store: Store, job_id: str, point: int | None) -> dict[str, Any] | None:
     """The output stages a finished optimisation (or frontier point) tuned, or None (a job
     :func:`job_parameters` has checked)."""
     result = store.get_job(job_id)["result"]
-    chosen = result["points"][point] if point is not None and "points" in result else result
+    chosen = frontier_points(result)[point] if point is not None and "points" in result \
+        else result
     stages = chosen.get("stages")
     return stages if isinstance(stages, dict) else None
 
@@ -206,12 +213,13 @@ def job_parameters(store: Store, decoder_id: str, job_id: str,
         raise Refused(409, f"job {job_id!r} is {job['state']}, not done")
     result = job["result"]
     if job["kind"] == "frontier":
-        points = result["points"]
+        points = frontier_points(result)
         if point is None or point >= len(points):
             raise Refused(422, f"point: expected an index in [0, {len(points)}) of job "
-                               f"{job_id!r}'s frontier")
+                               f"{job_id!r}'s frontier (its points, then its stages_points)")
         chosen = points[point]
-        label = (f"frontier job {job_id} point {point} (intended weight "
+        curve = " with stages" if point >= len(result["points"]) else ""
+        label = (f"frontier job {job_id} point {point}{curve} (intended weight "
                  f"{chosen['intended_weight']})")
     else:
         if point is not None:

@@ -1,6 +1,8 @@
 // The intended / unintended trade-off (issue 9 §4): a scatter of the frontier's points with the
 // KF and the default MKF marked and dominated points faded; clicking a point shows its
 // parameters and Apply sets them; the point whose parameters are in use stays highlighted.
+// Beside today's curve, the same weights with latch and competition tuned too (issue 25):
+// point k of the stages curve is index points.length + k, the index Apply sends.
 
 import { followJob, post } from "./api.js";
 import { COLORS, CONFIG, baseLayout, plotly } from "./charts.js";
@@ -11,18 +13,61 @@ import { state, on, decoderPath } from "./state.js";
 import { $, fmt, guarded, h, progressLine } from "./ui.js";
 import { compare, showVerdicts, verdictBox } from "./verdict.js";
 
-let frontier = null; // the job's result: {kf, mkf, points: [...]}
+export const COMPARE_STAGES = ["latch", "competition"]; // the second curve's stages
+const STAGES_COLOR = "#7c3aed";
+
+let frontier = null; // the job's result: {kf, mkf, points: [...], stages_points?: [...]}
 let frontierJob = null; // its job id (Apply names the job and the point)
-let chosen = null; // index of the point clicked
+let chosen = null; // index of the point clicked (into allPoints())
+
+/** Today's points, then the stages curve's: the index space of ``chosen`` and Apply. */
+function allPoints() {
+  if (!frontier) return [];
+  return [...frontier.points, ...(frontier.stages_points || [])];
+}
+
+function isStagesPoint(index) {
+  return index >= frontier.points.length;
+}
+
+function sameStages(params, stages) {
+  if (!stages) return true; // a point that tuned no stage leaves them as they are
+  return params.dofs.every((dof, d) =>
+    (!stages.latch || (stages.latch[d] ?? null) === (dof.latch ?? null)) &&
+    (!stages.competition || Math.abs((stages.competition[d] ?? 0) - (dof.competition ?? 0)) < 1e-6));
+}
 
 function inUseIndex() {
   if (!frontier || !state.params) return -1;
-  return frontier.points.findIndex((p) => sameParameters(state.params, p.thresholds, p.gains));
+  return allPoints().findIndex((p) => sameParameters(state.params, p.thresholds, p.gains) && sameStages(state.params, p.stages));
+}
+
+function stagesText(p) {
+  if (!p.stages) return "";
+  const latched = (p.stages.latch || []).filter((c) => c !== null).length;
+  const competing = (p.stages.competition || []).filter((c) => c > 0).length;
+  return ` — latch on ${latched} DOF${latched === 1 ? "" : "s"}, competition on ${competing}`;
 }
 
 function pointText(p) {
   return `weight ${p.intended_weight}: intended ${fmt(p.intended_rmse)}, unintended ${fmt(p.unintended_rmse)}` +
-    `${p.beats_kf ? " — beats the KF on both" : ""}${p.dominated ? " (dominated)" : ""}`;
+    `${p.beats_kf ? " — beats the KF on both" : ""}${p.dominated ? " (dominated)" : ""}${stagesText(p)}`;
+}
+
+function curveTrace(pts, offset, name, color, symbol) {
+  return {
+    type: "scatter", mode: "lines+markers+text", name,
+    x: pts.map((p) => p.intended_rmse), y: pts.map((p) => p.unintended_rmse),
+    text: pts.map((p) => `w=${p.intended_weight}`), textposition: "top center",
+    customdata: pts.map((_, i) => offset + i), hovertext: pts.map(pointText), hoverinfo: "text",
+    line: { color, width: 1, dash: offset ? "dot" : "solid" },
+    marker: {
+      size: 13, color,
+      opacity: pts.map((p) => (p.dominated ? 0.25 : 1)),
+      symbol: pts.map((p) => (p.beats_kf ? "star" : symbol)),
+      line: { width: 1, color: "#ffffff" },
+    },
+  };
 }
 
 async function draw() {
@@ -32,22 +77,13 @@ async function draw() {
     return;
   }
   el.hidden = false;
-  const pts = frontier.points;
+  const pts = allPoints();
   const used = inUseIndex();
-  const data = [
-    {
-      type: "scatter", mode: "markers+text", name: "optimised points",
-      x: pts.map((p) => p.intended_rmse), y: pts.map((p) => p.unintended_rmse),
-      text: pts.map((p) => `w=${p.intended_weight}`), textposition: "top center",
-      customdata: pts.map((_, i) => i), hovertext: pts.map(pointText), hoverinfo: "text",
-      marker: {
-        size: 13, color: COLORS.current,
-        opacity: pts.map((p) => (p.dominated ? 0.25 : 1)),
-        symbol: pts.map((p) => (p.beats_kf ? "star" : "circle")),
-        line: { width: 1, color: "#ffffff" },
-      },
-    },
-  ];
+  const staged = frontier.stages_points || [];
+  const data = [curveTrace(frontier.points, 0, staged.length ? "today's parameters" : "optimised points", COLORS.current, "circle")];
+  if (staged.length) {
+    data.push(curveTrace(staged, frontier.points.length, `with ${(frontier.compare_stages || COMPARE_STAGES).join(" and ")}`, STAGES_COLOR, "square"));
+  }
   if (frontier.kf) {
     data.push({
       type: "scatter", mode: "markers+text", name: "plain KF", x: [frontier.kf.intended_rmse], y: [frontier.kf.unintended_rmse],
@@ -96,19 +132,25 @@ async function draw() {
 
 function select(index) {
   chosen = index;
-  const p = frontier.points[index];
+  const p = allPoints()[index];
   $("#frontier-detail").hidden = false;
-  $("#frontier-detail-title").textContent = `Point ${index + 1}: ${pointText(p)}`;
+  $("#frontier-detail-title").textContent = `${pointLabel(index)}: ${pointText(p)}`;
   $("#frontier-detail-table thead").replaceChildren(
     h("tr", {}, h("th", { scope: "col" }, "DOF"),
-      ...DIRECTIONS.flatMap((dir) => [h("th", { scope: "col", class: "num" }, `threshold ${dir === "pos" ? "+" : "−"}`), h("th", { scope: "col", class: "num" }, `gain ${dir === "pos" ? "+" : "−"}`)])),
+      ...DIRECTIONS.flatMap((dir) => [h("th", { scope: "col", class: "num" }, `threshold ${dir === "pos" ? "+" : "−"}`), h("th", { scope: "col", class: "num" }, `gain ${dir === "pos" ? "+" : "−"}`)]),
+      ...(p.stages ? [h("th", { scope: "col", class: "num" }, "latch C"), h("th", { scope: "col", class: "num" }, "competition")] : [])),
   );
+  const stageCells = (d) => (p.stages ? [
+    h("td", { class: "num" }, p.stages.latch && p.stages.latch[d] !== null && p.stages.latch[d] !== undefined ? fmt(p.stages.latch[d], 3) : "off"),
+    h("td", { class: "num" }, p.stages.competition ? fmt(p.stages.competition[d] ?? 0, 3) : "—"),
+  ] : []);
   $("#frontier-detail-table tbody").replaceChildren(
     ...state.params.dofs.map((dof, d) => {
       const t = pairAt(p.thresholds, d);
       const g = pairAt(p.gains, d);
       return h("tr", {}, h("th", { scope: "row" }, dofLabel(dof.name).title),
-        ...DIRECTIONS.flatMap((dir) => [h("td", { class: "num" }, fmt(t[dir], 3)), h("td", { class: "num" }, fmt(g[dir], 3))]));
+        ...DIRECTIONS.flatMap((dir) => [h("td", { class: "num" }, fmt(t[dir], 3)), h("td", { class: "num" }, fmt(g[dir], 3))]),
+        ...stageCells(d));
     }),
   );
   $("#frontier-apply").disabled = index === inUseIndex();
@@ -116,11 +158,15 @@ function select(index) {
   const used = inUseIndex();
   const mkf = frontier.mkf || frontier.default || null;
   showVerdicts("frontier-verdict", [
-    used >= 0 && used !== index ? verdictBox("This point against the point in use", compare(frontier.points[used], p), { id: "frontier-verdict-used" }) : null,
+    used >= 0 && used !== index ? verdictBox("This point against the point in use", compare(allPoints()[used], p), { id: "frontier-verdict-used" }) : null,
     frontier.kf ? verdictBox("This point against the plain KF", compare(frontier.kf, p), { id: "frontier-verdict-kf" }) : null,
     mkf ? verdictBox("This point against the default MKF", compare(mkf, p), { id: "frontier-verdict-mkf" }) : null,
   ]);
   draw();
+}
+
+function pointLabel(index) {
+  return isStagesPoint(index) ? `Point ${index - frontier.points.length + 1} with stages` : `Point ${index + 1}`;
 }
 
 /**
@@ -159,7 +205,7 @@ async function compute(button) {
     if (!state.decoderId) throw new Error("Train or pick a decoder first.");
     bar.show(0, "queued");
     try {
-      const job = await post(decoderPath("/frontier"), { weights: readWeights() });
+      const job = await post(decoderPath("/frontier"), { weights: readWeights(), compare_stages: COMPARE_STAGES });
       const done = await followJob(job, (j) => bar.show(j.progress ?? 0, j.message || j.state));
       const result = done.result || {};
       if (!Array.isArray(result.points)) throw new Error("The frontier job finished without points in its result.");
@@ -185,8 +231,9 @@ export function setupFrontier() {
       if (chosen === null) return;
       button.disabled = true;
       try {
-        const p = frontier.points[chosen];
-        await applyJobResult(frontierJob, chosen, `frontier point ${chosen + 1} (intended weight ${p.intended_weight}) of job ${frontierJob}`);
+        const p = allPoints()[chosen];
+        const what = isStagesPoint(chosen) ? `frontier point ${chosen - frontier.points.length + 1} with ${(frontier.compare_stages || COMPARE_STAGES).join(" and ")}` : `frontier point ${chosen + 1}`;
+        await applyJobResult(frontierJob, chosen, `${what} (intended weight ${p.intended_weight}) of job ${frontierJob}`);
       } finally {
         button.disabled = chosen === inUseIndex();
       }

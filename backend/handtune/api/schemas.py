@@ -286,8 +286,12 @@ class FrontierRequest(Strict):
     unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
     objective: Objective = DEFAULT_OBJECTIVE
     stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES))
+    compare_stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES),
+                                        description=(
+        "a second curve beside the first, its points tuned with these output stages too "
+        "(result key stages_points)"))
 
-    @field_validator("stages")
+    @field_validator("stages", "compare_stages")
     @classmethod
     def _distinct_stages(cls, stages: list[str]) -> list[str]:
         if len(set(stages)) != len(stages):

@@ -320,8 +320,10 @@ def measured_change(kf: dict[str, Any], after: dict[str, Any], protocol: str
 
 def frontier(progress: Progress, session_path: str, decoder_path: str, weights: list[float],
              unintended_weight: float, objective: str = "pooled",
-             stages: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
-    """The intended / unintended frontier on the decoder's test trials."""
+             stages: list[str] | tuple[str, ...] = (),
+             compare_stages: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """The intended / unintended frontier on the decoder's test trials; with
+    ``compare_stages``, a second curve tuned with those stages (``stages_points``)."""
     from ..evaluate import frontier as run_frontier
 
     session = cached_session(session_path)
@@ -329,7 +331,8 @@ def frontier(progress: Progress, session_path: str, decoder_path: str, weights: 
     progress(0.05, "loaded")
     return run_frontier(decoder, session, None, weights=tuple(weights),
                         unintended_weight=unintended_weight, objective=objective,
-                        stages=tuple(stages), progress=_scaled(progress, 0.05, 0.99))
+                        stages=tuple(stages), compare_stages=tuple(compare_stages),
+                        progress=_scaled(progress, 0.05, 0.99))
 
 
 def evaluate(session_path: str, decoder_path: str, thresholds: list, gains: list,

@@ -206,7 +206,7 @@ def _cmd_frontier(args: argparse.Namespace) -> None:
     train_s = time.perf_counter() - started
     result = frontier(
         decoder, session, test, weights=args.weights or DEFAULT_WEIGHTS, refine=args.refine,
-        objective=args.objective, stages=args.stages,
+        objective=args.objective, stages=args.stages, compare_stages=args.compare_stages,
     )
     result = {
         **result,
@@ -222,25 +222,41 @@ def _cmd_frontier(args: argparse.Namespace) -> None:
     print(f"{Path(args.session).name}: frontier on {len(test)} test trials (seed {args.seed}, "
           f"{result['objective_kind']} objective"
           + (f", stages {'+'.join(result['stages'])}" if result["stages"] else "") + ")")
+    _frontier_table(kf, result["points"])
+    if "stages_points" in result:
+        print(f"with {'+'.join(result['compare_stages'])} tuned too "
+              "(last column: unintended RMSE against today's point of the same weight):")
+        _frontier_table(kf, result["stages_points"], result["points"])
+    print(f"timing: train {train_s:.2f} s, frontier {result['timing_s']:.2f} s")
+
+
+def _frontier_table(kf: dict, points: list[dict], today: list[dict] | None = None) -> None:
+    """One curve's points against the KF (and, with ``today``, each point's unintended RMSE
+    against today's point of the same weight)."""
     print(
         f"  {'weight':>6} {'intended':>9} {'Δ vs KF':>8} {'unintended':>11} {'Δ vs KF':>8} "
-        f"{'hold (s)':>9}  beats KF  dominated"
+        f"{'hold (s)':>9}  beats KF  dominated" + ("  Δ unintended" if today else "")
     )
     print(
         f"  {'KF':>6} {_number(kf['intended_rmse']):>9} {'':>8} "
         f"{_number(kf['unintended_rmse']):>11} {'':>8} {_number(kf['hold_s'], 2):>9}"
     )
-    for p in result["points"]:
+    before = {p["intended_weight"]: p for p in today or ()}
+    for p in points:
         changes = []
         for key in ("intended_rmse", "unintended_rmse"):
             base, value = kf[key], p[key]
             changes.append("n/a" if not base or value is None else f"{(value / base - 1):+.0%}")
-        print(
+        line = (
             f"  {p['intended_weight']:>6g} {_number(p['intended_rmse']):>9} {changes[0]:>8} "
             f"{_number(p['unintended_rmse']):>11} {changes[1]:>8} {p['hold_s']:>9.2f}  "
             f"{'yes' if p['beats_kf'] else 'no':>8}  {'yes' if p['dominated'] else 'no':>9}"
         )
-    print(f"timing: train {train_s:.2f} s, frontier {result['timing_s']:.2f} s")
+        if today:
+            old = before.get(p["intended_weight"], {}).get("unintended_rmse")
+            new = p["unintended_rmse"]
+            line += f"  {'n/a' if not old or new is None else f'{(new / old - 1):+.1%}':>13}"
+        print(line)
 
 
 def add_evaluate_parser(commands: Any) -> None:
@@ -299,4 +315,7 @@ def add_frontier_parser(commands: Any) -> None:
         help="up to N extra weights bisecting towards a point that beats the KF",
     )
     _tuning_options(p, constraint=False)
+    p.add_argument("--compare-stages", type=_stage_names, default=(), metavar="S1,S2",
+                   help="also a second curve, the same weights with these output stages "
+                        f"tuned too ({','.join(STAGES)}): what they buy")
     p.set_defaults(func=_cmd_frontier)

@@ -191,29 +191,42 @@ def frontier(
     progress: Progress | None = None,
     objective: str = DEFAULT_OBJECTIVE,
     stages: tuple[str, ...] = (),
+    compare_stages: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """The frontier of a trained decoder on ``trials`` of its raw session (None: the trials it
     did not train on); JSON-safe. ``refine``, ``objective``, ``stages``: see
     :func:`frontier_points`.
 
+    Args:
+        compare_stages: when given, a second curve beside the first (issue 25, "the stages
+            where they pay"): the same weights (those the first curve ended with, refined
+            ones included) tuned with these output stages, so that what latch and
+            competition buy is read point by point at equal weight.
+
     Returns:
         ``{"kf": {...}, "mkf": {...}, "points": [point.to_dict(), ...], "timing_s": float}``
-        with ``intended_rmse``, ``unintended_rmse`` and ``hold_s`` for KF and MKF.
+        with ``intended_rmse``, ``unintended_rmse`` and ``hold_s`` for KF and MKF; with
+        ``compare_stages`` also ``"stages_points"`` (same shape, ``dominated`` within that
+        curve) and ``"compare_stages"``.
     """
     started = time.perf_counter()
+    compare_stages = check_stages(compare_stages)
     scorer = TrialScorer(decoder, session, trials, window=window)
+    common = {"unintended_weight": unintended_weight, "threshold_bounds": threshold_bounds,
+              "gain_bounds": gain_bounds, "xatol": xatol, "objective": objective}
+    split = 0.5 if compare_stages else 1.0
     points = frontier_points(
-        scorer,
-        weights=weights,
-        unintended_weight=unintended_weight,
-        threshold_bounds=threshold_bounds,
-        gain_bounds=gain_bounds,
-        xatol=xatol,
-        refine=refine,
-        progress=progress,
-        objective=objective,
-        stages=stages,
+        scorer, weights=weights, refine=refine, stages=stages,
+        progress=_part(progress, 0.0, split), **common,
     )
+    extra: dict[str, Any] = {}
+    if compare_stages:
+        staged = frontier_points(
+            scorer, weights=tuple(p.intended_weight for p in points), stages=compare_stages,
+            progress=_part(progress, split, 1.0, "with stages: "), **common,
+        )
+        extra = {"stages_points": [p.to_dict() for p in staged],
+                 "compare_stages": list(compare_stages)}
     kf = scorer.scores(scorer.kf_output())
     mkf = scorer.scores(scorer.output(*default_parameters(decoder.cued_)))
     pick = ("intended_rmse", "unintended_rmse", "hold_s")
@@ -225,4 +238,13 @@ def frontier(
         "timing_s": time.perf_counter() - started,
         "objective_kind": check_objective(objective),
         "stages": list(check_stages(stages)),
+        **extra,
     }
+
+
+def _part(progress: Progress | None, low: float, high: float, prefix: str = ""
+          ) -> Progress | None:
+    """``progress`` for one of the curves: its fractions mapped into [low, high]."""
+    if progress is None:
+        return None
+    return lambda fraction, message: progress(low + (high - low) * fraction, prefix + message)

@@ -81,13 +81,16 @@ def frontier(decoder_id: str, body: FrontierRequest, store: StoreDep,
              jobs: JobsDep) -> JSONResponse:
     """The intended / unintended trade-off (a job): per-DOF optimisation for each intended
     weight. Result: ``{"kf", "mkf", "points": [{"intended_weight", "intended_rmse",
-    "unintended_rmse", "hold_s", "thresholds", "gains", "dominated", "beats_kf"}...]}``.
-    Apply a point with ``POST .../params/apply {"job": id, "point": i}``."""
+    "unintended_rmse", "hold_s", "thresholds", "gains", "dominated", "beats_kf"}...]}``;
+    with ``compare_stages`` also ``"stages_points"``, the same weights tuned with those
+    output stages (issue 25). Apply a point with ``POST .../params/apply {"job": id,
+    "point": i}``."""
     _, session_path, decoder_path = _inputs(store, decoder_id)
     job = store.create_job("frontier", decoder_id, {
         **body.model_dump(), "params_version": store.params(decoder_id).version})
     jobs.submit(job["id"], work.frontier, session_path, decoder_path, list(body.weights),
-                body.unintended_weight, body.objective, list(body.stages))
+                body.unintended_weight, body.objective, list(body.stages),
+                list(body.compare_stages))
     return JSONResponse(job, status_code=202)
 
 
