@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+import re
 import socket
 import subprocess
 import sys
@@ -39,16 +41,19 @@ def test_a_taken_port_is_one_line_before_the_address(tmp_path):
         busy.listen()
         port = busy.getsockname()[1]
         assert port_problem("127.0.0.1", port) is not None
+        # outside make (``make test`` sets MAKELEVEL; the hint then names make's variable)
+        env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS")}
         run = subprocess.run(
             [sys.executable, "-m", "handtune.cli", "serve", "--port", str(port),
              "--viser-port", "0", "--data-dir", str(tmp_path / "d")],
-            check=False, capture_output=True, text=True, timeout=60)
+            check=False, capture_output=True, text=True, timeout=60, env=env)
     assert run.returncode == 2
     assert run.stdout == ""  # no sign-in address was printed
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1, run.stderr
     assert f"port {port} on 127.0.0.1 is already in use" in lines[0]
-    assert f"--port {port + 1}" in lines[0]
+    suggested = re.search(r"--port (\d+)", lines[0])  # a free port after it (test_cli_port_hint)
+    assert suggested is not None and int(suggested.group(1)) > port, lines[0]
     assert not (tmp_path / "d" / "token").exists()  # nothing written either
 
 
