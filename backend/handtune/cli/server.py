@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..movements import TRAINING  # the training session's phases (imports nothing)
 from .common import CommandError, _score_table, add_data_dir, by_cli
 from .common import data_dir as resolve_data_dir
 
@@ -154,8 +155,8 @@ def add_demo_parser(commands: Any) -> None:
     p.add_argument("--preset", default="amputee-emg",
                    choices=["amputee-emg", "amputee-neural", "intact-semg"])
     p.add_argument("--seed", type=int, default=0, help="which simulated participant")
-    p.add_argument("--trials", type=int, default=4, help="trials per movement")
-    p.add_argument("--hold", type=float, default=5.0, help="hold time of each cue (s)")
+    p.add_argument("--trials", type=int, default=TRAINING.trials, help="trials per movement")
+    p.add_argument("--hold", type=float, default=TRAINING.hold_s, help="hold time of each cue (s)")
     p.add_argument("--channels", type=int, default=48)
     p.add_argument("--participant", default=None, help="a name for the session")
     p.set_defaults(func=_cmd_demo)

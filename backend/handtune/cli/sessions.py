@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..movements import TRAINING  # the training session's phases (imports nothing)
 from ..session import load_session
 from .common import CommandError
 
@@ -126,8 +127,8 @@ def add_simulate_parser(commands: Any) -> None:
     )
     p.add_argument("--preset", default="amputee-emg")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--trials", type=int, default=4, help="trials per movement")
-    p.add_argument("--hold", type=float, default=5.0, help="hold time in seconds")
+    p.add_argument("--trials", type=int, default=TRAINING.trials, help="trials per movement")
+    p.add_argument("--hold", type=float, default=TRAINING.hold_s, help="hold time in seconds")
     p.add_argument(
         "--raw",
         action="store_true",
