@@ -140,3 +140,18 @@ def test_parallel_guesses_from_one_address_reach_argon2_at_most_its_limit(counte
         r = c.post("/api/auth/login", json={"username": "ann", "password": "ann's password"},
                    headers={"X-Forwarded-For": "10.30.0.4"})
         assert r.status_code == 200  # ann herself was never guessed at
+
+
+def test_unique_names_and_addresses_stay_bounded(monkeypatch):
+    """Each failure adds a name and an address; past MAX_KEYS the least recently failed are
+    forgotten, as many as it takes (before, one was evicted per two added)."""
+    from handtune.api import ratelimit
+
+    monkeypatch.setattr(ratelimit, "MAX_KEYS", 50)
+    limiter = ratelimit.LoginLimiter(per_user=5, per_address=1000, window_s=60.0)
+    for i in range(200):
+        attempt = limiter.begin(f"user{i}", f"10.0.{i // 250}.{i % 250}")
+        assert isinstance(attempt, ratelimit.Attempt)
+        attempt.failed()
+    assert len(limiter._failures) <= 50
+    assert ("user", "user199") in limiter._failures and ("user", "user0") not in limiter._failures

@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 
 KINDS = ("user", "address")
+MAX_KEYS = 100_000  # names and addresses remembered at once (memory stays bounded)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +68,9 @@ class LoginLimiter:
         self.limits = {"user": per_user, "address": per_address}
         self.window_s, self.clock = float(window_s), clock
         self._lock = threading.Lock()
-        self._failures: dict[tuple[str, str], collections.deque[float]] = {}
+        # least recently failed first (an LRU), so that forgetting the oldest is O(1)
+        self._failures: collections.OrderedDict[tuple[str, str], collections.deque[float]] = \
+            collections.OrderedDict()
         self._refused_since: dict[tuple[str, str], float] = {}
 
     def _recent(self, key: tuple[str, str], now: float) -> collections.deque[float]:
@@ -96,9 +99,10 @@ class LoginLimiter:
         for key in zip(KINDS, (username, address), strict=True):
             self._recent(key, now)
             self._failures.setdefault(key, collections.deque()).append(now)
-        if len(self._failures) > 100_000:  # many names from many addresses: forget the oldest
-            oldest = min(self._failures, key=lambda k: self._failures[k][-1])
-            self._failures.pop(oldest, None)
+            self._failures.move_to_end(key)
+        while len(self._failures) > MAX_KEYS:  # many names from many addresses: forget the oldest
+            oldest, _ = self._failures.popitem(last=False)
+            self._refused_since.pop(oldest, None)
 
     def begin(self, username: str, address: str) -> Attempt | Blocked:
         """Check and count in one step: a :class:`Blocked` when the account or the address

@@ -266,7 +266,7 @@ class SignalService:
 
     def busy(self) -> str | None:
         """The real-clock recording that owns the hand, if one runs."""
-        for e in self._recordings.values():
+        for e in list(self._recordings.values()):  # calls answer concurrently
             if e.job.clock == "real" and e.job.active:
                 return e.job.id
         return None

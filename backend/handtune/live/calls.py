@@ -106,6 +106,9 @@ class CallClient:
                 message = self.conn.recv()
             except (EOFError, OSError, TypeError):  # TypeError: the connection was closed here
                 break
+            except Exception:  # an answer that cannot be unpickled: never leave callers waiting
+                log.exception("%s: an unreadable answer; the connection is given up", self.name)
+                break
             ident, *answer = message
             with self._pending_lock:
                 pending = self._pending.pop(ident, None)

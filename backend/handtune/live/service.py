@@ -25,6 +25,8 @@ from .tick import Source
 
 log = logging.getLogger(__name__)
 
+REST_WAIT_S = 5.0  # longer than LiveLoop.join's worst case (the ramp, then the abort)
+
 
 PREVIEW = "preview of "  # the loop's label of an unstored change on top of a version
 
@@ -64,6 +66,8 @@ class _Running:
     started: str
     outlet: LslCommandOutlet | None
     viewer_sink: ViewerSink | None
+    resting: bool = False  # its ramp to rest is being waited for (by one thread)
+    rested: threading.Event = dataclasses.field(default_factory=threading.Event)
 
 
 class LiveService(SignalCalls, TaskCalls):
@@ -88,6 +92,7 @@ class LiveService(SignalCalls, TaskCalls):
         # and never across a wait: a source's lookup or a ramp runs outside it
         self._opening: str | None = None  # the kind of source a start is opening
         self._stops = 0  # stops so far: a start that sees this change was cancelled
+        self._rest_lock = threading.Lock()  # who waits for a detached loop's ramp
         self._params_lock = threading.Lock()  # parameter swaps of the running loop
 
     @property
@@ -124,14 +129,20 @@ class LiveService(SignalCalls, TaskCalls):
             try:
                 with self._lock:
                     self._check_not_stopped(stops)
-                    old = self._detach_locked()
-                self._come_to_rest(old)  # the old hand ramps to rest before the new loop drives it
+                    # the old hand ramps to rest before the new loop drives it: the running
+                    # loop, or one a stop left ramping
+                    old = self._detach_locked() or self._still_ramping()
+                self._come_to_rest(old)
                 with self._lock:
                     self._check_not_stopped(stops)
+                    recording = self.recording_busy()  # one may have begun while we opened
+                    if recording is not None:
+                        raise LiveError(409, f"recording {recording} began while this start "
+                                             "opened its source; it shows its cue on the hand")
+                    loop.start()
                     self._running = _Running(decoder_id, loop,
                                              dict(source_info or {"kind": source.kind}),
                                              _now(), outlet, viewer_sink)
-                    loop.start()
             except BaseException:  # never started: what it opened closes again
                 source.close()
                 if outlet is not None:
@@ -242,18 +253,34 @@ class LiveService(SignalCalls, TaskCalls):
         self._last_stopped = running
         return running
 
+    def _still_ramping(self) -> _Running | None:
+        """The loop a stop detached, while its ramp to rest has not ended."""
+        last = self._last_stopped
+        return last if last is not None and not last.rested.is_set() else None
+
     def _come_to_rest(self, running: _Running | None) -> None:
-        """Wait for a detached loop's ramp to rest, then close what it drove."""
+        """Wait for a detached loop's ramp to rest, then close what it drove. Once per loop:
+        a second caller (a start after a stop) waits for the first to finish, so a new loop
+        never drives the hand beside a ramping one, and the old one's rest never lands on
+        the new one's hand."""
         if running is None:
             return
-        running.loop.join()
-        if running.outlet is not None:
-            running.outlet.close()
-        if running.viewer_sink is not None:
-            try:
-                running.viewer_sink.rest()
-            except Exception:
-                log.debug("viewer rest failed", exc_info=True)
+        with self._rest_lock:
+            first, running.resting = not running.resting, True
+        if not first:
+            running.rested.wait(REST_WAIT_S)
+            return
+        try:
+            running.loop.join()
+            if running.outlet is not None:
+                running.outlet.close()
+            if running.viewer_sink is not None:
+                try:
+                    running.viewer_sink.rest()
+                except Exception:
+                    log.debug("viewer rest failed", exc_info=True)
+        finally:
+            running.rested.set()
 
     def params_changed(self, decoder_id: str, params: LiveParams) -> bool:
         """The store's listener: a committed parameter change of the running decoder swaps
@@ -324,7 +351,7 @@ class LiveService(SignalCalls, TaskCalls):
         the viewer is its owner's to stop."""
         with self._lock:
             self._stops += 1
-            running = self._detach_locked()
+            running = self._detach_locked() or self._still_ramping()
             for task in self._tasks.values():
                 task.cancel()
         self._come_to_rest(running)

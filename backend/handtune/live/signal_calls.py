@@ -89,6 +89,10 @@ class SignalCalls:
                      base_channels: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Start a cued recording (``settings``: :class:`RecordingConfig`'s fields)."""
         if clock == "real":
+            opening = getattr(self, "_opening", None)
+            if opening is not None:  # that start would drive the hand over the cue
+                raise LiveError(409, f"record: a live start is opening its source ({opening}); "
+                                     "wait for it, or stop (POST /api/live/stop), first")
             running = getattr(self, "running_decoder", None)
             if running is not None:
                 raise LiveError(409, f"record: decoder {running} drives the hand; stop the "
