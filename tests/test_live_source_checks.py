@@ -106,6 +106,17 @@ def test_stream_watch_finds_gaps_by_the_declared_rate_and_a_changed_effective_ra
     assert watch.announce(1000.0, 6) == []  # once per change
 
 
+def test_timestamps_that_go_back_are_a_clock_problem_not_a_rate():
+    """The sender restarted or reset its clock: its timestamps jump back. Before, nothing was
+    said and the effective rate mixed the two clocks."""
+    watch = StreamWatch("x-emg", 2000.0, 4)
+    watch.timestamps(100.0 + np.arange(4000) / 2000)
+    gaps, problems = watch.timestamps(np.arange(4000) / 2000)  # 102 s -> 0 s
+    assert gaps == [] and [p.check for p in problems] == ["clock"]
+    assert "went back 101.999 s" in problems[0].message
+    assert watch.timestamps(2.0 + np.arange(4000) / 2000) == ([], [])  # measured anew
+
+
 def test_source_watch_stalls_after_stall_s_and_times_out():
     watch = SourceWatch("source lsl-raw")
     watch.restart(10.0)

@@ -17,6 +17,9 @@ Per stream (an LSL stream has the sender's timestamps; a simulator or replay onl
   or the effective rate, samples per second of the sender's timestamps over the last
   :data:`RATE_WINDOW_S` of samples without a gap, is off the nominal by more than
   :data:`RATE_TOLERANCE`.
+- **clock**: a sample's timestamp before the one before it (the sender restarted or reset its
+  clock): the frames that follow cannot be placed against the ones before; the effective rate
+  is measured again from there.
 - **channels**: the channel count the stream announces now is not the one it started with
   (liblsl then delivers nothing: it looks like a stall, with this reason).
 - **frame rate** (``kind: lsl``, 30 Hz feature frames): a stream whose nominal rate is not
@@ -49,7 +52,7 @@ FRAME_RATE_TOLERANCE = 0.1  # kind lsl: a nominal rate within 27 - 33 Hz
 DEFAULT_SOURCE_TIMEOUT_S = 60.0
 SOURCE_TIMEOUT_RANGE_S = (2.0, 900.0)
 NO_DATA = "no_data"  # the channels' flag while the source is stalled
-CHECKS = ("gap", "nonfinite", "stall", "rate", "channels", "timeout")
+CHECKS = ("gap", "nonfinite", "stall", "rate", "clock", "channels", "timeout")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,8 +124,15 @@ class StreamWatch:
             problems.append(SourceProblem(
                 "gap", self.name, f"gap: {steps[j]:.2f} s of stream {self.name!r} never came "
                 f"({missing} samples at {self.rate_hz:g} Hz)"))
-        start = gaps[-1][0] if gaps else 0
-        if gaps:  # the effective rate is measured again from the first sample after a gap
+        back = np.flatnonzero(steps < 0)
+        if len(back):
+            j = int(back[0])
+            problems.append(SourceProblem(
+                "clock", self.name, f"clock: the timestamps of stream {self.name!r} went back "
+                f"{-steps[j]:.3f} s (the sender restarted or reset its clock)"))
+        cuts = [j for j, _ in gaps] + [int(j) for j in back]
+        start = max(cuts) if cuts else 0
+        if cuts:  # the effective rate is measured again from the first sample after a cut
             self._run.clear()
             self._count = 0
         self._count += len(ts) - start
