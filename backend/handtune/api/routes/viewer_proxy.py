@@ -183,7 +183,8 @@ async def viewer_ws(websocket: WebSocket) -> None:
                 return
             data = message.get("bytes")
             payload = data if data is not None else message.get("text", "")
-            refusal = budget.refuse(len(payload))
+            size = len(payload) if isinstance(payload, bytes) else len(payload.encode())
+            refusal = budget.refuse(size)
             if refusal is not None:  # closed here: nothing of it reaches the live process
                 code, reason = refusal
                 log.warning("viewer proxy: closed a viewer's connection: %s", reason)
