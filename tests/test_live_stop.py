@@ -135,3 +135,28 @@ def test_a_second_start_while_one_looks_is_refused_at_once(server):
         assert lookup.is_alive()
         lookup.join(LOOKUP_S + 30)
     assert out["response"].status_code == 422 and "nowhere-" in out["response"].text
+
+
+def test_while_a_recording_looks_for_its_stream_other_starts_are_refused_at_once(server):
+    """A real-clock recording looking for an lsl-raw stream holds the acquisition's lock; a
+    second recording or monitor start used to queue behind it, each holding a server thread
+    for the lookup's timeout. Now they are refused at once and the lookup shows."""
+    running, client, decoder = server
+    client.post("/api/live/stop", json={"wait": True})  # a real-clock recording needs the hand
+    assert client.get("/api/signals").status_code == 200  # the acquisition process is up
+    source = {"kind": "lsl-raw", "name": f"nowhere-{uuid.uuid4().hex}", "timeout_s": LOOKUP_S}
+    with httpx.Client(base_url=running.url, headers=running.headers, timeout=60) as other:
+        lookup, out = _in_thread(lambda: other.post("/api/recordings", json={
+            "source": source, "movements": ["thumb_flex+"], "trials": 1}))
+        _wait(lambda: client.get("/api/signals").json(),
+              lambda s: (s.get("opening") or {}).get("spec", {}).get("name") == source["name"],
+              LOOKUP_S - 3, "the recording's lookup")
+        again = client.post("/api/recordings", json={
+            "source": {**source, "name": "elsewhere"}, "movements": ["thumb_flex+"],
+            "trials": 1})
+        monitor = client.post("/api/signals/start", json={"source": {**source, "name": "x"}})
+        assert again.status_code == 409 and "looking for its source" in again.text, again.text
+        assert monitor.status_code == 409 and "looking for its source" in monitor.text
+        assert lookup.is_alive(), "the refusals waited for the lookup"
+        lookup.join(LOOKUP_S + 30)
+    assert out["response"].status_code == 422 and "nowhere-" in out["response"].text

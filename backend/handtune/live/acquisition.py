@@ -72,12 +72,10 @@ class SignalService:
         """Monitor ``spec`` (replacing what runs, unless a recording runs on it). The source
         opens outside the lock (an LSL lookup may take its whole timeout); one start at a
         time: another meanwhile is refused at once rather than queued."""
+        self._refuse_if_opening()
         with self._lock:
             self._refuse_if_recording("start the signal monitor on another source")
-            if self.opening is not None:
-                raise Refusal(409, "signals: another start is still looking for its source "
-                                   f"({self.opening['spec'].get('kind')}, since "
-                                   f"{self.opening['since']}); wait for its answer")
+            self._refuse_if_opening()
             self.opening = {"spec": dict(spec), "since": utc_now()}  # shown while it looks
         try:
             acquisition = Acquisition(spec, viewer=self.viewer, window=self.window)
@@ -100,6 +98,15 @@ class SignalService:
             self._refuse_if_recording("stop the signal monitor")
             self._stop_locked()
             return self.status()
+
+    def _refuse_if_opening(self) -> None:
+        """409 at once while a start or a recording looks for its source: a caller never
+        waits behind the lookup (it would hold a thread of the server's for its timeout)."""
+        opening = self.opening
+        if opening is not None:
+            raise Refusal(409, "signals: a start is still looking for its source "
+                               f"({opening['spec'].get('kind')}, since {opening['since']}); "
+                               "wait for its answer")
 
     def _stop_locked(self) -> None:
         old, self.acquisition = self.acquisition, None
@@ -156,6 +163,8 @@ class SignalService:
                tmp_dir: str, append_to: str | None = None,
                base_channels: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Start a cued recording on ``spec``; ``out``: where to save (``session``, ``raw``)."""
+        if clock == "real":
+            self._refuse_if_opening()
         with self._lock:
             ident = "rec_" + secrets.token_hex(6)
             if clock == "virtual":
@@ -175,7 +184,11 @@ class SignalService:
                     acquisition = current
                 else:
                     acquisition = Acquisition(spec, viewer=self.viewer, window=self.window)
-                    acquisition.open()
+                    self.opening = {"spec": dict(spec), "since": utc_now()}
+                    try:  # shown while it looks; other starts are refused meanwhile
+                        acquisition.open()
+                    finally:
+                        self.opening = None
                 if exclude is None and acquisition is current:
                     exclude = sorted(self.excluded & {c.name for c in acquisition.adapter.channels})
                 try:
