@@ -107,7 +107,10 @@ def _press_everything(page, view: str) -> int:
                    and (c["tag"] == "BUTTON" or c["type"] in ("checkbox", "radio"))]
         if i >= len(offered):
             break
-        page.locator(f'[data-walk="{offered[i]["walk"]}"]').click()
+        control = page.locator(f'[data-walk="{offered[i]["walk"]}"]')
+        if not control.is_visible():  # hidden by what the previous press changed: not offered
+            continue
+        control.click()
         used += 1
         if page.locator("dialog[open]").count():
             page.keyboard.press("Escape")
