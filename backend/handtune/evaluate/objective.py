@@ -35,6 +35,21 @@ STAGES = ("latch", "competition")  # the output stages the optimiser can tune
 Progress = Callable[[float, str], None]
 
 
+
+def stages_json(latch: np.ndarray | None, competition: np.ndarray | None
+                ) -> dict[str, Any] | None:
+    """Tuned stages in their JSON form (``{"latch": [C or None], "competition": [c]}``), None
+    when none was tuned."""
+    if latch is None and competition is None:
+        return None
+    out: dict[str, Any] = {}
+    if latch is not None:
+        out["latch"] = latch_list(latch)
+    if competition is not None:
+        out["competition"] = [float(c) for c in competition]
+    return out
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class OptimizationResult:
     """Optimised parameters and their scores (from a full decode) on the scored trials.
@@ -71,14 +86,7 @@ class OptimizationResult:
     def stages(self) -> dict[str, Any] | None:
         """The tuned stages, JSON-safe (``{"latch": [C or None], "competition": [c]}``), or
         None when none was tuned."""
-        if self.latch is None and self.competition is None:
-            return None
-        out: dict[str, Any] = {}
-        if self.latch is not None:
-            out["latch"] = latch_list(self.latch)
-        if self.competition is not None:
-            out["competition"] = [float(c) for c in self.competition]
-        return out
+        return stages_json(self.latch, self.competition)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -16,11 +16,11 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder, default_parameters
-from ..decoder.stages import latch_list
 from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .generalise import FoldPredictor
 from .metrics import HOLD_WINDOW
+from .objective import stages_json
 from .optimize import GAIN_BOUNDS, THRESHOLD_BOUNDS, OptimizationResult, Progress, optimize_decoder
 from .reach import ReachWindows, bound_report, ensure_reachable, reach_report
 from .scoring import TrialScorer
@@ -58,14 +58,7 @@ class TunedParameters:
     @property
     def stages(self) -> dict[str, Any] | None:
         """JSON form of the tuned stages (None: none tuned)."""
-        if self.latch is None and self.competition is None:
-            return None
-        out: dict[str, Any] = {}
-        if self.latch is not None:
-            out["latch"] = latch_list(self.latch)
-        if self.competition is not None:
-            out["competition"] = [float(c) for c in self.competition]
-        return out
+        return stages_json(self.latch, self.competition)
 
 
 @one_blas_thread

@@ -19,8 +19,7 @@ from .safety import SafetyConfig
 from .signal_calls import SignalCalls
 from .sinks import Broadcaster, LslCommandOutlet, ViewerSink
 from .specs import load_decoder, make_source
-from .task_calls import TaskCalls, _Task
-from .task_calls import utc_now_ms as _now
+from .task_calls import TaskCalls, _Task, utc_now_ms
 from .tick import Source
 
 log = logging.getLogger(__name__)
@@ -142,7 +141,7 @@ class LiveService(SignalCalls, TaskCalls):
                     loop.start()
                     self._running = _Running(decoder_id, loop,
                                              dict(source_info or {"kind": source.kind}),
-                                             _now(), outlet, viewer_sink)
+                                             utc_now_ms(), outlet, viewer_sink)
             except BaseException:  # never started: what it opened closes again
                 source.close()
                 if outlet is not None:

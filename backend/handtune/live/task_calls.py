@@ -30,8 +30,6 @@ def utc_now_ms() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
 
 
-_now = utc_now_ms
-
 
 @dataclasses.dataclass
 class _Task:
@@ -96,7 +94,7 @@ class TaskCalls:
             except ValueError as exc:  # a movement this decoder's DOFs cannot show
                 raise LiveError(422, f"movements: {exc}") from None
             run = TaskRun(plan, params)
-            task = _Task(secrets.token_hex(6), decoder_id, clock, config, run, _now())
+            task = _Task(secrets.token_hex(6), decoder_id, clock, config, run, utc_now_ms())
             if clock == "real":
                 running = self._running
                 if running is None or not running.loop.running:
@@ -139,7 +137,7 @@ class TaskCalls:
             except Exception as exc:
                 log.exception("task %s scoring failed", task.id)
                 task.error, task.state = f"{type(exc).__name__}: {exc}", "failed"
-        task.finished = _now()
+        task.finished = utc_now_ms()
 
     def _watch_real(self, task: _Task, loop: LiveLoop) -> None:
         while not task.run.done.wait(0.5):

@@ -16,6 +16,7 @@ from ...passwords import MAX_LENGTH, check_new_password, hash_password
 from ..deps import AccessDep, ActorDep, PrincipalDep, StoreDep
 from ..errors import ApiError
 from ..schemas import Reason, Strict
+from .auth import TokenOut  # one shape of a token, here and at /api/auth/tokens
 
 router = APIRouter(tags=["users"])
 
@@ -46,15 +47,6 @@ class SignIn(BaseModel):
     end_reason: str | None
 
     model_config = {"populate_by_name": True}
-
-
-class AccountToken(BaseModel):
-    id: str
-    username: str
-    name: str
-    created: str
-    last_used: str | None
-    revoked: str | None
 
 
 class RevokeTokens(Strict):
@@ -150,7 +142,7 @@ async def sign_ins(username: str, store: StoreDep, limit: int = 50) -> list[dict
     return await anyio.to_thread.run_sync(lambda: store.users.sign_ins(username, limit))
 
 
-@router.get("/api/users/{username}/tokens", response_model=list[AccountToken])
+@router.get("/api/users/{username}/tokens", response_model=list[TokenOut])
 async def account_tokens(username: str, store: StoreDep) -> list[dict]:
     """The account's API tokens, oldest first (never their value), revoked ones included."""
     def read() -> list[dict]:
@@ -160,7 +152,7 @@ async def account_tokens(username: str, store: StoreDep) -> list[dict]:
     return await anyio.to_thread.run_sync(read)
 
 
-@router.post("/api/users/{username}/tokens/revoke", response_model=list[AccountToken],
+@router.post("/api/users/{username}/tokens/revoke", response_model=list[TokenOut],
              responses={409: {"description": "a token was revoked already"}})
 async def revoke_tokens(username: str, body: RevokeTokens, store: StoreDep, access: AccessDep,
                         actor: ActorDep) -> list[dict]:
