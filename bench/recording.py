@@ -18,7 +18,7 @@ recording costs the live loop's tick.
    simulated session, 720 channels, 48 selected; the closed-loop simulator as source) runs for
    ``loop-seconds`` in real time, alone, then beside a recording of the raw LSL streams (fed in
    real time by a process on the other core): in the same process (a thread), and in the
-   acquisition process (:mod:`handtune.live.acquisition_process`, as the live process runs
+   acquisition process (:mod:`handtune.signals.acquisition_process`, as the live process runs
    it). Loop and recording on CPU 0. Prints the tick's mean, p99 and max cost, late and
    dropped ticks.
 
@@ -51,7 +51,7 @@ def _pin(cpu: int) -> None:
 
 
 def _render(seconds: float, seed: int = 0) -> dict[str, np.ndarray]:
-    from handtune.live.recording import CuePlan, RecordingConfig
+    from handtune.signals.recording import CuePlan, RecordingConfig
     from handtune.simulate import Participant
     from handtune.simulate.raw_stream import CueFollower, RawParticipantStream
 
@@ -67,9 +67,9 @@ def _render(seconds: float, seed: int = 0) -> dict[str, np.ndarray]:
 
 def _job(tmp: str, streams, dtypes):
     """A recording of the raw streams on a stand-in adapter (what RecordingJob needs)."""
-    from handtune.live.acquisition import RawAdapter, RecordingJob
-    from handtune.live.recording import RecordingConfig
-    from handtune.live.signals import Channel
+    from handtune.signals.acquisition import RawAdapter, RecordingJob
+    from handtune.signals.monitor import Channel
+    from handtune.signals.recording import RecordingConfig
 
     adapter = RawAdapter.__new__(RawAdapter)
     adapter.spec = {"kind": "lsl-raw", "type": "bench"}
@@ -79,7 +79,7 @@ def _job(tmp: str, streams, dtypes):
     adapter.rates = tuple(s.rate_hz for s in streams)
     adapter.channels = [Channel(0, n, s.kind, k, s.rate_hz)
                         for k, s in enumerate(streams) for n in s.channel_names]
-    from handtune.live.raw_sources import RawFrames
+    from handtune.signals.raw_sources import RawFrames
 
     probe = RawFrames(streams)
     adapter.feature_names, adapter.feature_kinds = probe.names, probe.kinds
@@ -97,9 +97,9 @@ def _cpu_seconds(pid: int) -> float:
 
 def realtime_factor(seconds: float) -> None:
     from handtune.decoder.threads import blas_threads
-    from handtune.live.acquisition import _Ring
-    from handtune.live.raw_sources import RawStream
-    from handtune.live.signals import SignalMonitor
+    from handtune.signals.acquisition import _Ring
+    from handtune.signals.monitor import SignalMonitor
+    from handtune.signals.raw_sources import RawStream
 
     print(f"rendering {seconds:g} s of raw signal (32 EMG at 2 kHz, {N_NEURAL} neural at "
           "30 kHz)...")
@@ -175,8 +175,8 @@ def _sender(stream_type: str, seconds: float, realtime: bool, ready: object,
 
 def lsl_factor(seconds: float) -> None:
     from handtune.decoder.threads import blas_threads
-    from handtune.live.acquisition import Acquisition
-    from handtune.live.recording import RecordingConfig
+    from handtune.signals.acquisition import Acquisition
+    from handtune.signals.recording import RecordingConfig
 
     stream_type = f"bench-{uuid.uuid4().hex[:6]}"
     ctx = multiprocessing.get_context("spawn")
@@ -190,7 +190,7 @@ def lsl_factor(seconds: float) -> None:
         acq = Acquisition({"kind": "lsl-raw", "name": None, "type": stream_type,
                            "timeout_s": 10.0})
         acq.open()
-        from handtune.live.acquisition import RecordingJob
+        from handtune.signals.acquisition import RecordingJob
 
         job = RecordingJob("rec_bench", acq.adapter, RecordingConfig(), clock="real",
                            out={"session": f"{tmp}/s.npz", "raw": f"{tmp}/r.npz"}, meta={},
@@ -225,9 +225,9 @@ def tick_cost(seconds: float) -> None:
     from handtune.decoder.threads import blas_threads
     from handtune.evaluate import fit_on_split
     from handtune.live import LiveLoop, LiveParams, SimulatorSource
-    from handtune.live.acquisition import Acquisition, RecordingJob
-    from handtune.live.acquisition_process import AcquisitionProcess
-    from handtune.live.recording import RecordingConfig
+    from handtune.signals.acquisition import Acquisition, RecordingJob
+    from handtune.signals.acquisition_process import AcquisitionProcess
+    from handtune.signals.recording import RecordingConfig
     from handtune.simulate import Participant, simulate_session
 
     session = simulate_session("amputee-emg", 0)

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from handtune.evaluate.report import FIGURES, ProgressBar, write_report
 from handtune.evaluate.study import run_study
+from handtune.evaluate.study_report import FIGURES, ProgressBar, write_report
 from handtune.evaluate.summary import summarize_study
 from handtune.simulate import parse_cohort, simulate_session
 

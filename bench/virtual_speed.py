@@ -70,9 +70,9 @@ def task_speed(trials: int) -> tuple[float, float, int]:
 
 def recording_speed() -> tuple[float, float, int]:
     """(simulated s, wall s, n trials) of one virtual recording of the standard session."""
-    from handtune.live.acquisition import SignalService, wait_for
-    from handtune.live.recording import RecordingConfig
     from handtune.session import load_session
+    from handtune.signals.acquisition import SignalService, wait_for
+    from handtune.signals.recording import RecordingConfig
 
     with tempfile.TemporaryDirectory() as tmp:
         out = {"session": os.path.join(tmp, "s.npz"), "raw": os.path.join(tmp, "r.npz")}

@@ -181,7 +181,7 @@ class _SavedRecording:
 
 def test_a_recording_becomes_a_session_in_the_clinicians_name(tmp_path):
     from conftest import make_session
-    from handtune.live.record_bridge import RecordBridge
+    from handtune.signals.record_bridge import RecordBridge
     from handtune.store import Store, session_summary
 
     store = Store(tmp_path / "data")

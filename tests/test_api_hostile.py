@@ -437,7 +437,7 @@ def test_a_full_disk_is_507_leaves_nothing_and_service_resumes(env, monkeypatch)
 
 
 def test_a_full_disk_while_importing_is_507(env, monkeypatch):
-    from handtune import session as session_module
+    from handtune.session import model as session_module
 
     before = snapshot(env)
 

@@ -23,7 +23,7 @@ from browser_support import (  # noqa: F401 - fixtures
     screenshot,
     wait_for,
 )
-from handtune.live.signals import WINDOW_BINS
+from handtune.signals.monitor import WINDOW_BINS
 
 pytestmark = pytest.mark.browser
 

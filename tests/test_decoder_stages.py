@@ -21,7 +21,6 @@ from handtune.decoder.stages import (
 )
 from handtune.live import LiveLoop, LiveParams, VirtualClock
 from handtune.live.control import control_step, latching_step
-from handtune.live.sources import ReplaySource
 from handtune.live.stages import OutputStages
 from handtune.params import (
     ParamsError,
@@ -31,6 +30,7 @@ from handtune.params import (
     patched,
     with_arrays,
 )
+from handtune.signals.sources import ReplaySource
 
 DOFS = ("thumb_flex", "thumb_abd", "index_flex", "middle_flex", "wrist_flex", "wrist_pron")
 

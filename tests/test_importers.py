@@ -349,7 +349,7 @@ def test_corrupt_v73_file_is_an_import_error(tmp_path):
 
 # -- what a file declares, before it is read (issue 14) ---------------------------------------
 def test_mat5_scan_reads_what_each_variable_holds(tmp_path):
-    from handtune import mat5
+    from handtune.importers import mat5
 
     cell = np.empty((1, 3), dtype=object)
     cell[0, :] = ["a", "bb", "emg3"]

@@ -12,13 +12,13 @@ import pytest
 
 from handtune.evaluate import evaluate_decoder, fit_on_split
 from handtune.features import emg_features, neural_features, raw_to_session
-from handtune.live.acquisition import SignalService
-from handtune.live.recording import CuePlan, RecordingConfig, RecordingRun
 from handtune.live.service import LiveError, LiveService
-from handtune.live.sources import SimulatorSource
 from handtune.live.tick import Feedback
 from handtune.movements import DOF_NAMES
 from handtune.session import load_session
+from handtune.signals.acquisition import SignalService
+from handtune.signals.recording import CuePlan, RecordingConfig, RecordingRun
+from handtune.signals.sources import SimulatorSource
 from handtune.simulate import Participant, cue_trajectory, simulate_session
 from recording_support import CueViewer, LockStepParticipant, wait_for
 

@@ -13,14 +13,14 @@ import pytest
 
 from handtune.decoder import Decoder
 from handtune.features import emg_features, neural_features
-from handtune.live.acquisition import SignalService
 from handtune.live.control import LiveParams
-from handtune.live.raw_sources import LslRawSource, RawFrames, RawStream, raw_kind
 from handtune.live.service import LiveService
-from handtune.live.signals import Channel, SignalMonitor
-from handtune.live.sources import SourceError
 from handtune.movements import DOF_NAMES
 from handtune.session import Session
+from handtune.signals.acquisition import SignalService
+from handtune.signals.monitor import Channel, SignalMonitor
+from handtune.signals.raw_sources import LslRawSource, RawFrames, RawStream, raw_kind
+from handtune.signals.sources import SourceError
 from handtune.simulate import Participant, cue_trajectory
 from handtune.simulate.raw_stream import CueFollower, RawParticipantStream
 from recording_support import CueViewer, LockStepParticipant, wait_for
@@ -112,7 +112,7 @@ def test_feature_frames_have_rules_of_their_own():
 
 @pytest.mark.parametrize("preset", ["amputee-emg", "amputee-neural", "intact-semg"])
 def test_a_simulated_participant_at_rest_or_moving_is_not_flagged(preset):
-    from handtune.live.adapters import FrameAdapter
+    from handtune.signals.adapters import FrameAdapter
 
     for cued in (np.zeros(len(DOF_NAMES)), None):  # at rest, then going through the movements
         source = FrameAdapter({"kind": "simulator", "preset": preset, "seed": 0})

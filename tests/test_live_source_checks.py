@@ -15,9 +15,10 @@ import pytest
 
 from handtune.features import emg_features
 from handtune.features.framing import FrameSchedule
-from handtune.live.acquisition import Refusal, SignalService
-from handtune.live.recording import CuePlan, RecordingConfig
-from handtune.live.source_checks import (
+from handtune.session import load_session
+from handtune.signals.acquisition import Refusal, SignalService
+from handtune.signals.recording import CuePlan, RecordingConfig
+from handtune.signals.source_checks import (
     GAP_S,
     NO_DATA,
     STALL_S,
@@ -25,7 +26,6 @@ from handtune.live.source_checks import (
     StreamWatch,
     check_frame_rate,
 )
-from handtune.session import load_session
 from recording_support import CueViewer, LockStepParticipant, wait_for
 
 # one movement, two trials: units of 9 rest + 21 cue frames, a final rest of 9 (69 frames);
@@ -400,7 +400,7 @@ def test_a_sender_clock_a_day_ahead_fills_a_bounded_gap(tmp_path):
     """The sender's timestamps jump a day at frame K: the gap pauses the recording like any
     other, and its NaN fill is MAX_FILL_S long, not a day of samples (at 2 kHz and 8 channels
     a day's fill would be 5.5 GB); with one stream the recording then resumes and is kept."""
-    from handtune.live.lsl_inlets import MAX_FILL_S
+    from handtune.signals.lsl_inlets import MAX_FILL_S
 
     box: dict = {}
 

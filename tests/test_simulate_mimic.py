@@ -14,10 +14,10 @@ import numpy as np
 from handtune.api.routes.limits import get_limits
 from handtune.api.routes.recordings import RecordRequest
 from handtune.evaluate import TrialScorer, fit_on_split
-from handtune.live.acquisition import SignalService, wait_for
-from handtune.live.recording import RecordingConfig
 from handtune.movements import TRAINING, movement_target
 from handtune.session import load_session
+from handtune.signals.acquisition import SignalService, wait_for
+from handtune.signals.recording import RecordingConfig
 from handtune.simulate import Participant, cue_trajectory, simulate_session
 from handtune.simulate.mimic import CueFollower
 

@@ -15,8 +15,8 @@ import pytest
 from chromium import CHROMIUM, launch_chromium
 from handtune.cli import main
 from handtune.evaluate import stats
-from handtune.evaluate.report import FIGURES, ProgressBar, write_report
 from handtune.evaluate.study import StudyError, channel_subsession, open_executor, run_study
+from handtune.evaluate.study_report import FIGURES, ProgressBar, write_report
 from handtune.evaluate.summary import session_rows, summarize_study
 from handtune.session import load_session
 from handtune.simulate import simulate_cohort, simulate_session

@@ -12,3 +12,8 @@ class Refused(RuntimeError):
     def __init__(self, status: int, message: str):
         super().__init__(message)
         self.status = status
+
+
+class LiveError(Refused):
+    """A live request — the loop, the task, the signal monitor or a recording — that cannot be
+    served now (``status`` is the HTTP status to answer)."""

@@ -61,7 +61,7 @@ def _simulate_cohort(args: argparse.Namespace) -> None:
 
 
 def _cmd_features(args: argparse.Namespace) -> None:
-    from ..evaluate.report import ProgressBar
+    from ..evaluate.study_report import ProgressBar
     from ..features import raw_to_session
 
     started = time.perf_counter()

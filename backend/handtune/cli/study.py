@@ -12,8 +12,8 @@ from .common import CommandError
 
 
 def _cmd_study(args: argparse.Namespace) -> None:
-    from ..evaluate.report import ProgressBar, write_report
     from ..evaluate.study import StudyError, run_study
+    from ..evaluate.study_report import ProgressBar, write_report
     from ..evaluate.summary import summarize_study
 
     directory = Path(args.directory)

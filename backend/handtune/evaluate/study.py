@@ -10,7 +10,7 @@ worker must have handtune installed and see the session files under the same pat
 
 The per-session record (:func:`study_session`) and the summary
 (:func:`handtune.evaluate.summary.summarize_study`) are plain JSON-able dicts;
-:mod:`handtune.evaluate.report` turns them into files and figures.
+:mod:`handtune.evaluate.study_report` turns them into files and figures.
 """
 
 from __future__ import annotations

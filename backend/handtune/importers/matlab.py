@@ -3,7 +3,7 @@ before they are read.
 
 :func:`mat_variables` opens a ``.mat`` of either version and yields the variables an importer
 picks with the :class:`~handtune.session.MemoryPlan` of reading them, checked first: version 5
-files are scanned tag by tag (:mod:`handtune.mat5`: what a cell's entries, char data or a
+files are scanned tag by tag (:mod:`.mat5`: what a cell's entries, char data or a
 compressed variable will allocate) and then read by :func:`scipy.io.loadmat`; version 7.3
 (HDF5) files by h5py, from the sizes their datasets declare, with MATLAB's column-major layout
 undone and the raw signals left as lazy, row-sliceable matrices. :func:`normalise` turns
@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 import scipy.io
 
-from handtune import mat5
 from handtune.importers.errors import ImportFormatError
 from handtune.session import (
     DEFAULT_MAX_BYTES,
@@ -32,6 +31,8 @@ from handtune.session import (
     MemoryPlan,
     TooLarge,
 )
+
+from . import mat5
 
 __all__ = ["MAX_MAT_BYTES", "eventual", "mat_variables", "normalise"]
 
@@ -89,7 +90,7 @@ def mat_variables(
     names), with the :class:`~handtune.session.MemoryPlan` of reading them, checked: v5
     variables are read whole by ``scipy.io.loadmat``, and what each allocates (a cell's
     entries, char data as 4-byte characters, a compressed variable expanded) is found from
-    the file's tags first (:mod:`handtune.mat5`); v7.3 matrices are lazy, row-sliceable views
+    the file's tags first (:mod:`.mat5`); v7.3 matrices are lazy, row-sliceable views
     (the file stays open meanwhile) and everything but the raw signals is read whole, as the
     HDF5 datasets declare."""
     if not path.is_file():

@@ -4,7 +4,8 @@
 The loop (:class:`LiveLoop`) ticks at the decoder's rate on a drift-free deadline schedule in
 its own thread; parameters change by swapping an immutable :class:`LiveParams` snapshot, so a
 threshold or gain change shows on the next tick without retraining. Sources
-(:mod:`.sources`): a session replay, a closed-loop simulated participant, an LSL inlet. Sinks
+(:mod:`handtune.signals.sources`): a session replay, a closed-loop simulated participant, an
+LSL inlet. Sinks
 (:mod:`.sinks`): WebSocket fan-out, an LSL outlet of the commands, the viser hand. FastAPI and
 viser are imported only by the API and the viewer sink's caller.
 """
@@ -17,28 +18,34 @@ from ..lazy import lazy_names
 # stages, pipeline) with nothing but numpy, which importing this package must not spoil.
 _LAZY = {name: module for module, names in (
     (".bridge", "LiveBridge"),
-    (".clock", "RealClock VirtualClock"),
+    ("..clock", "RealClock VirtualClock"),
     (".control", "MODES POSITION VELOCITY LiveParams control_step"),
     (".loop", "LiveLoop LoopStats LoopStatus Plan"),
     (".safety", "FaultCounts Safety SafetyConfig Verdict"),
-    (".errors", "LiveError"),
+    ("..errors", "LiveError"),
     (".service", "LiveService"),
     (".sinks", "Broadcaster LslCommandOutlet Recorder ViewerSink"),
-    (".sources", "LslSource ReplaySource SimulatorSource SourceError movement_programme"),
+    ("..signals.sources", "LslSource ReplaySource SimulatorSource SourceError movement_programme"),
     (".task", "TaskConfig TaskPlan TaskRun cross_lag make_plan score_task"),
     (".tick", "Feedback Tick"),
 ) for name in names.split()}
 
 if TYPE_CHECKING:
+    from ..clock import RealClock, VirtualClock
+    from ..errors import LiveError
+    from ..signals.sources import (
+        LslSource,
+        ReplaySource,
+        SimulatorSource,
+        SourceError,
+        movement_programme,
+    )
     from .bridge import LiveBridge
-    from .clock import RealClock, VirtualClock
     from .control import MODES, POSITION, VELOCITY, LiveParams, control_step
-    from .errors import LiveError
     from .loop import LiveLoop, LoopStats, LoopStatus, Plan
     from .safety import FaultCounts, Safety, SafetyConfig, Verdict
     from .service import LiveService
     from .sinks import Broadcaster, LslCommandOutlet, Recorder, ViewerSink
-    from .sources import LslSource, ReplaySource, SimulatorSource, SourceError, movement_programme
     from .task import TaskConfig, TaskPlan, TaskRun, cross_lag, make_plan, score_task
     from .tick import Feedback, Tick
 

@@ -4,7 +4,7 @@ Schedule: slot k starts at ``start + k * period`` on the loop's clock (``time.pe
 real time), so errors never accumulate. A slot whose start is already more than half a period
 past when the loop gets to it is dropped and counted; the loop waits by blocking on an event
 with a timeout, never by polling. The loop runs in its own thread (``start``) or in the caller's
-(``run``, used with a :class:`~handtune.live.clock.VirtualClock` for fast tasks and tests).
+(``run``, used with a :class:`~handtune.clock.VirtualClock` for fast tasks and tests).
 
 State: one small object owned by the loop thread. Others see immutable snapshots
 (:meth:`LiveLoop.status`, :meth:`LiveLoop.last`) and change the loop only by swapping whole
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .clock import Clock, RealClock
+from ..clock import Clock, RealClock
 from .control import LiveParams
 from .pipeline import TickPipeline
 from .safety import FaultCounts, Safety, SafetyConfig
@@ -105,7 +105,7 @@ class LiveLoop:
     Args:
         decoder: a fitted :class:`~handtune.decoder.Decoder` (its own parameters are not used;
             the loop runs on ``params``).
-        source: where frames come from (see :mod:`handtune.live.sources`).
+        source: where frames come from (see :mod:`handtune.signals.sources`).
         params: the initial parameters.
         sinks: receivers of every tick.
         clock: real time by default.

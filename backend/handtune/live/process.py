@@ -10,10 +10,10 @@ real-time priority where allowed; the server talks to it through a pipe.
 :class:`~handtune.live.LiveBridge` makes (``start_spec``, ``stop``, ``resume``, ``status``,
 ``params_changed``, ``in_use``, ``start_task_spec``, ``task``, ``top_speed``,
 ``running_decoder``, ``shutdown``, and the signal monitor's and recordings' calls of
-:mod:`.signal_calls`) and a local :class:`~handtune.live.sinks.Broadcaster` fed
+:mod:`handtune.signals.signal_calls`) and a local :class:`~handtune.live.sinks.Broadcaster` fed
 by the child's ticks, so the WebSocket code does not know where the loop runs. Arguments are
 plain picklable values: file paths, source specs (:mod:`.specs`), :class:`LiveParams`. Calls
-never queue behind one another (:mod:`.calls`): the stop answers while a start waits for its
+never queue behind one another (:mod:`handtune.calls`): the stop answers while a start waits for its
 stream.
 
 If the server dies, the child sees its pipe close, ramps the hand to rest and exits.
@@ -26,11 +26,11 @@ import multiprocessing
 import threading
 from typing import Any
 
-from .calls import CallClient, serve
+from ..calls import CallClient, serve
+from ..signals.signal_calls import SIGNAL_CALLS, SignalProcessCalls
 from .control import LiveParams
 from .safety import SafetyConfig
 from .service import LiveError, LiveService
-from .signal_calls import SIGNAL_CALLS, SignalProcessCalls
 from .sinks import Broadcaster
 from .tick import Tick
 
@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 START_TIMEOUT_S = 60.0  # importing numpy, viser and starting its server
 CALLS = frozenset({"start_spec", "stop", "resume", "status", "params_changed", "in_use",
                    "start_task_spec", "task", "top_speed", "running_decoder", "shutdown",
-                   *SIGNAL_CALLS})  # the signal monitor and recordings (live/signal_calls.py)
+                   *SIGNAL_CALLS})  # the signal monitor and recordings (signals/signal_calls.py)
 
 
 class _TickPipe:
@@ -59,7 +59,7 @@ class _TickPipe:
 def _child(commands: Any, ticks: Any, viewer_host: str | None, viewer_port: int | None,
            safety: SafetyConfig | None) -> None:
     """The live process: the viewer, a LiveService, and the server's calls, each answered in a
-    thread of its own (:mod:`.calls`) so that the stop never waits behind a long call."""
+    thread of its own (:mod:`handtune.calls`) so that the stop never waits behind a long call."""
     logging.basicConfig(level=logging.WARNING)
     viewer = None
     try:

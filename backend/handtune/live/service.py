@@ -11,12 +11,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from ..decoder import Decoder
+from ..errors import LiveError
 from ..evaluate.metrics import HOLD_WINDOW
+from ..signals.signal_calls import SignalCalls
 from .control import LiveParams
-from .errors import LiveError
 from .loop import LiveLoop
 from .safety import SafetyConfig
-from .signal_calls import SignalCalls
 from .sinks import Broadcaster, LslCommandOutlet, ViewerSink
 from .specs import load_decoder, make_source
 from .task_calls import TaskCalls, _Task, utc_now_ms
@@ -116,7 +116,7 @@ class LiveService(SignalCalls, TaskCalls):
         it also cancels this start (409). A start that fails leaves the hand as it was."""
         with self._lock:
             recording = self.recording_busy()
-            if recording is not None:  # its cue plays on the hand (live/signal_calls.py)
+            if recording is not None:  # its cue plays on the hand (signals/signal_calls.py)
                 raise LiveError(409, f"recording {recording} shows its cue on the hand; let "
                                      "it finish or cancel it before starting the live loop")
             if self._opening is not None:

@@ -5,7 +5,7 @@ A source spec is a dict that :meth:`handtune.live.LiveBridge.resolve_source` has
 ``{"kind": "replay", "session_path", "loop"}``, ``{"kind": "simulator", "preset", "seed",
 "stream_seed", "reaction_ticks", "correction", "integral", "programme"}`` or ``{"kind":
 "lsl", "name", "type", "timeout_s", "max_backlog"}`` or ``{"kind": "lsl-raw", "name", "type",
-"timeout_s", "max_backlog"}`` (raw EMG and/or neural streams, :mod:`.raw_sources`).
+"timeout_s", "max_backlog"}`` (raw EMG and/or neural streams, :mod:`handtune.signals.raw_sources`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 from ..decoder import Decoder
 from ..movements import DOF_NAMES, MOVEMENTS_16
 from ..session import load_session
-from .sources import LslSource, ReplaySource, SimulatorSource, movement_programme
+from ..signals.sources import LslSource, ReplaySource, SimulatorSource, movement_programme
 from .tick import Source
 
 _DECODERS: dict[tuple[str, int], Decoder] = {}
@@ -62,7 +62,7 @@ def make_source(spec: Mapping[str, Any], decoder: Decoder) -> Source:
         return LslSource(len(decoder.baseline_), name=spec["name"], stream_type=spec["type"],
                          timeout_s=spec["timeout_s"], max_backlog=spec["max_backlog"])
     if kind == "lsl-raw":
-        from .raw_sources import LslRawSource
+        from ..signals.raw_sources import LslRawSource
 
         return LslRawSource(len(decoder.baseline_), name=spec["name"],
                             stream_type=spec["type"], timeout_s=spec["timeout_s"],

@@ -13,10 +13,10 @@ import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from ..clock import VirtualClock
 from ..decoder import Decoder
-from .clock import VirtualClock
+from ..errors import LiveError
 from .control import LiveParams
-from .errors import LiveError
 from .loop import LiveLoop
 from .safety import SafetyConfig
 from .specs import load_decoder, make_source

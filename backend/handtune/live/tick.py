@@ -1,5 +1,6 @@
-"""What passes between the loop, its sources and its sinks: the per-tick message and the
-feedback a (closed-loop) source sees."""
+"""What passes between the loop and its sinks: the per-tick message (:class:`Tick`). The
+source's side (:class:`Feedback`, :class:`Source`) is :mod:`handtune.signals.source`,
+re-exported here."""
 
 from __future__ import annotations
 
@@ -8,6 +9,10 @@ import json
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from ..signals.source import Feedback, Source, cue_of
+
+__all__ = ["MESSAGE_DECIMALS", "Feedback", "Sink", "Source", "Tick", "cue_of"]
 
 MESSAGE_DECIMALS = 6  # the stream's float precision; keeps a 6-DOF message near 400 bytes
 
@@ -64,41 +69,8 @@ class Tick:
         return json.dumps(self.to_dict(), separators=(",", ":"))
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class Feedback:
-    """What a source may know at the start of a tick: the target being shown and the command
-    the hand showed after the previous tick (what a closed-loop participant sees)."""
-
-    seq: int
-    slot: int  # index of the scheduled slot (seq plus dropped slots)
-    t: float
-    target: np.ndarray | None
-    command: np.ndarray
-
-
-@runtime_checkable
-class Source(Protocol):
-    """A feature source. ``read`` returns a (C,) frame or None when nothing arrived."""
-
-    kind: str
-    n_channels: int
-
-    def open(self) -> None: ...
-
-    def read(self, feedback: Feedback) -> np.ndarray | None: ...
-
-    def close(self) -> None: ...
-
-
 @runtime_checkable
 class Sink(Protocol):
     """Receives every tick, in the loop thread; must return quickly."""
 
     def emit(self, tick: Tick) -> None: ...
-
-
-def cue_of(source: object, slot: int) -> np.ndarray | None:
-    """The source's own target for a slot (a replay's recorded cue, a simulator's programme),
-    if it has one."""
-    cue = getattr(source, "cue", None)
-    return None if cue is None else cue(slot)

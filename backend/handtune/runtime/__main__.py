@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"handtune.runtime: refused: {exc}", file=sys.stderr)
         return 2
     from ..live.sinks import LslCommandOutlet
-    from ..live.sources import LslSource, SourceError
+    from ..signals.sources import LslSource, SourceError
 
     info = summary({**runtime.info, "decoder": {"id": runtime.info["decoder"]},
                     "parameters": {"version": runtime.info["version"]}})

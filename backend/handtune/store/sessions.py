@@ -184,7 +184,7 @@ class SessionRepository:
                                  old={"session": ident, "participant": row["participant"],
                                       "decoders": [d for d, _ in decoders]}, **_who(by))
         (self.db.session_dir / row["file"]).unlink(missing_ok=True)
-        # a recorded session's raw signals (handtune.live.record_bridge.raw_path)
+        # a recorded session's raw signals (handtune.signals.record_bridge.raw_path)
         (self.db.data_dir / "raw_files" / f"{ident}.npz").unlink(missing_ok=True)
         self.decoders.remove_files(decoders)
         with self._lock:

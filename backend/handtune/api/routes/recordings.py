@@ -15,10 +15,10 @@ from fastapi.responses import FileResponse, HTMLResponse
 from pydantic import BaseModel, Field
 
 from ... import services
-from ...live.record_bridge import raw_path
-from ...live.recording import DEFAULT_RAW_MAX_BYTES
-from ...live.source_checks import DEFAULT_SOURCE_TIMEOUT_S, SOURCE_TIMEOUT_RANGE_S
 from ...movements import TRAINING
+from ...signals.record_bridge import raw_path
+from ...signals.recording import DEFAULT_RAW_MAX_BYTES
+from ...signals.source_checks import DEFAULT_SOURCE_TIMEOUT_S, SOURCE_TIMEOUT_RANGE_S
 from ...store import session_summary
 from ..deps import ActorDep, StoreDep
 from ..errors import ApiError

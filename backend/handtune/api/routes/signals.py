@@ -1,7 +1,7 @@
 """The signal monitor over HTTP: start and stop it on a source, the channels' levels and
 flags, raw traces on demand, the channels' exclude switches, and a WebSocket of the levels
 (docs/design.md, "Signals and recording"). The monitor runs in the live process; the
-:class:`~handtune.live.record_bridge.RecordBridge` resolves sources from the store."""
+:class:`~handtune.signals.record_bridge.RecordBridge` resolves sources from the store."""
 
 from __future__ import annotations
 
@@ -14,8 +14,7 @@ import anyio
 from fastapi import APIRouter, Query, Request, WebSocket
 from pydantic import BaseModel, Field
 
-from ...live.record_bridge import RecordBridge
-from ...live.signals import (
+from ...signals.monitor import (
     FLAT_FRACTION,
     MAINS_SHARE,
     MIN_PEERS,
@@ -23,6 +22,7 @@ from ...live.signals import (
     SATURATED_SHARE,
     WINDOW_BINS,
 )
+from ...signals.record_bridge import RecordBridge
 from ..errors import ApiError
 from ..schemas import Strict
 from ..sockets import run_until_first_done, until_disconnect

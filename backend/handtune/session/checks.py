@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .movements import DOF_NAMES
+from ..movements import DOF_NAMES
 
 if TYPE_CHECKING:
-    from .session import Session
+    from .model import Session
 
 __all__ = [
     "CHANNEL_KINDS", "CHUNK_ELEMENTS", "MAX_META_CHARS", "MAX_NAME_CHARS", "SessionError",

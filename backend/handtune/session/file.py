@@ -2,7 +2,7 @@
 
 :func:`read_arrays` reads the arrays of a format-1 zip, refusing unknown members, pickles,
 sizes beyond ``max_bytes`` (from the zip directory and the ``.npy`` headers) and what would
-exceed the memory budget (:func:`~handtune.session_budget.plan_format1`) before any array is
+exceed the memory budget (:func:`~handtune.session.budget.plan_format1`) before any array is
 read; :func:`zip_members`, :func:`check_zip_members` and :func:`not_a_zip` look at a file
 before :mod:`zipfile` does; :func:`compact_dtype` and :func:`store_uncompressed` are how the
 store keeps files (mappable, uncompressed). :func:`~handtune.session.load_session` and
@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from .files import write_atomic
-from .session_budget import DEFAULT_MEMORY_BYTES, plan_format1
-from .session_checks import CHUNK_ELEMENTS, MAX_META_CHARS, SessionError
+from ..files import write_atomic
+from .budget import DEFAULT_MEMORY_BYTES, plan_format1
+from .checks import CHUNK_ELEMENTS, MAX_META_CHARS, SessionError
 
 __all__ = [
     "FORMAT_VERSION", "MAX_ZIP_MEMBERS", "OPTIONAL_KEYS", "REQUIRED_KEYS", "check_zip_members",

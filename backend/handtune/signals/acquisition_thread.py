@@ -14,13 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from ..clock import RealClock, VirtualClock
 from ..evaluate.metrics import HOLD_WINDOW
 from ..movements import DOF_NAMES
 from .adapters import make_adapter
-from .clock import RealClock, VirtualClock
+from .monitor import SignalMonitor
 from .recording import utc_now
 from .recording_job import COMMAND_TIMEOUT_S, RecordingJob, Refusal
-from .signals import SignalMonitor
 from .source_checks import FRAME_RATE_HZ, NO_DATA, SourceProblem, SourceWatch
 from .sources import SourceError
 

@@ -15,7 +15,7 @@ recording").
 - :class:`LslRawSource`: the live loop's source ``lsl-raw`` (``read`` never blocks).
 - :class:`LslFrames` (:mod:`.lsl_frames`): an LSL stream of 30 Hz feature frames for the
   signal monitor and the recorder, which (unlike the loop's
-  :class:`~handtune.live.sources.LslSource`) drops nothing.
+  :class:`~handtune.signals.sources.LslSource`) drops nothing.
 
 **Sample bookkeeping.** Each stream's samples are counted from the first one handtune uses.
 When two streams start at different instants, the earlier one's leading samples are skipped
@@ -51,9 +51,9 @@ from .lsl_inlets import (  # noqa: F401
     RawStream,
     raw_kind,
 )
+from .source import Feedback
 from .source_checks import GAP_S  # noqa: F401
 from .sources import SourceError
-from .tick import Feedback
 
 log = logging.getLogger(__name__)
 

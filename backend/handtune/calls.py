@@ -21,7 +21,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from ..errors import Refused
+from .errors import Refused
 
 log = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..session import DOF_NAMES, RATE_HZ
-from .tick import Feedback
+from .source import Feedback
 
 log = logging.getLogger(__name__)
 

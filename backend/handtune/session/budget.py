@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .session_checks import MAX_META_CHARS, MAX_NAME_CHARS, SessionError
+from .checks import MAX_META_CHARS, MAX_NAME_CHARS, SessionError
 
 __all__ = [
     "DEFAULT_MAX_BYTES", "DEFAULT_MEMORY_BYTES", "PY_STR_BYTES", "MemoryPlan", "TooLarge",

@@ -9,7 +9,7 @@ process runs :class:`~.acquisition.SignalService` in a child process (:class:`Ac
 and keeps only what must stay with it: the viser hand, which shows each cue the child sends
 back. Calls and answers are plain picklable values over a local socket
 (:mod:`multiprocessing.connection`, authenticated), each answered in a thread of its own
-(:mod:`.calls`: a status call never waits behind a stream lookup); a refusal comes back as a
+(:mod:`handtune.calls`: a status call never waits behind a stream lookup); a refusal comes back as a
 :class:`~.acquisition.Refusal` with its status.
 
 The child is a plain subprocess (a daemonic process may not start multiprocessing children):
@@ -30,9 +30,9 @@ from multiprocessing.connection import Client, Listener
 from pathlib import Path
 from typing import Any
 
+from ..calls import CallClient, serve
 from ..errors import Refused
 from ..evaluate.metrics import HOLD_WINDOW
-from .calls import CallClient, serve
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ class AcquisitionProcess:
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-c",
-                 "from handtune.live.acquisition_process import child_main; child_main()"],
+                 "from handtune.signals.acquisition_process import child_main; child_main()"],
                 stdin=subprocess.PIPE, text=True)
             assert proc.stdin is not None
             proc.stdin.write(f"{address} {key.hex()}\n")  # never on the command line

@@ -20,9 +20,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import Refused
+from ..errors import LiveError, Refused
 from .recording import DEFAULT_RAW_MAX_BYTES
-from .service import LiveError
 
 log = logging.getLogger(__name__)
 
@@ -143,7 +142,7 @@ class RecordBridge:
                 timespec="seconds")},
         }
         if spec["kind"] == "simulator":  # the live loop's simulator finds the participant
-            meta["generator"] = {"name": "handtune.live.recording", "preset": spec["preset"],
+            meta["generator"] = {"name": "handtune.signals.recording", "preset": spec["preset"],
                                  "seed": spec["seed"]}
         if append_to is not None:
             meta["append_to"] = append_to

@@ -16,11 +16,11 @@ from ..movements import DOF_NAMES, MOVEMENTS_13
 from ..session import load_session
 from .lsl_frames import LslFrames
 from .lsl_inlets import LslRawStreams, RawStream
+from .monitor import Channel
 from .raw_sources import RawFrames
-from .signals import Channel
+from .source import Feedback
 from .source_checks import FRAME_RATE_HZ, SourceProblem
 from .sources import ReplaySource, SimulatorSource, movement_programme
-from .tick import Feedback
 
 
 class _Adapter:

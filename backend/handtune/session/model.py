@@ -1,21 +1,5 @@
-"""Training sessions: the data model and its file format 1.
-
-A session is what the participant produced while mimicking cued hand movements: feature
-samples (firing rates, EMG MAV) at ``rate_hz`` beside the cued kinematics, cut into trials.
-See ``docs/design.md``, "Training session file (format 1)" and "Trial segments", and
-``docs/formats.md``.
-
-This module holds :class:`Session` (its derived views and :meth:`Session.save`) and
-:func:`load_session`. The rest of the concept lives beside it, one module each, re-exported
-here so that ``from handtune.session import ...`` keeps working:
-
-- :mod:`handtune.session_checks`: :class:`SessionError` and what the arrays must be, with
-  :func:`check_trainable`;
-- :mod:`handtune.session_budget`: the memory budget (:class:`MemoryPlan`, :class:`TooLarge`,
-  :func:`plan_format1`);
-- :mod:`handtune.session_file`: the ``.npz`` on disk (its keys, reading its members,
-  :func:`compact_dtype`, :func:`store_uncompressed`).
-"""
+"""Training sessions: :class:`Session` (its derived views and :meth:`Session.save`) and
+:func:`load_session` (docs/design.md, "Training session file (format 1)")."""
 
 from __future__ import annotations
 
@@ -29,22 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from .files import write_atomic
-from .movements import DOF_NAMES, movement_label
-from .session_budget import (
+from ..files import write_atomic
+from ..movements import movement_label
+from .budget import (
     DEFAULT_MAX_BYTES,
     DEFAULT_MEMORY_BYTES,
-    PY_STR_BYTES,
-    MemoryPlan,
-    TooLarge,
-    human_bytes,
-    plan_format1,
 )
-from .session_checks import (
+from .checks import (
     CHANNEL_KINDS,
     CHUNK_ELEMENTS,
-    MAX_META_CHARS,
-    MAX_NAME_CHARS,
     SessionError,
     as_float_matrix,
     as_int_matrix,
@@ -52,30 +29,14 @@ from .session_checks import (
     as_strings,
     check_meta,
     check_session,
-    check_trainable,
 )
-from .session_file import (
+from .file import (
     FORMAT_VERSION,
-    MAX_ZIP_MEMBERS,
-    OPTIONAL_KEYS,
-    REQUIRED_KEYS,
     check_zip_members,
     compact_dtype,
     not_a_zip,
-    parse_meta,
     read_arrays,
-    store_uncompressed,
-    zip_members,
 )
-
-__all__ = [
-    "CHANNEL_KINDS", "CHUNK_ELEMENTS", "DEFAULT_MAX_BYTES", "DEFAULT_MEMORY_BYTES", "DOF_NAMES",
-    "FORMAT_VERSION", "MAX_META_CHARS", "MAX_NAME_CHARS", "MAX_ZIP_MEMBERS", "OPTIONAL_KEYS",
-    "PY_STR_BYTES", "RATE_HZ", "REQUIRED_KEYS", "MemoryPlan", "Session", "SessionError",
-    "TooLarge", "check_trainable", "check_zip_members", "compact_dtype", "human_bytes",
-    "load_session", "not_a_zip", "parse_meta", "plan_format1", "store_uncompressed",
-    "zip_members",
-]
 
 RATE_HZ = 30.0  # the feature rate of sessions and of the live loop (docs/design.md)
 
@@ -118,7 +79,7 @@ class Session:
             set_("channel_names", as_strings("channel_names", self.channel_names))
         if self.trial_movements is not None:
             set_("trial_movements", as_strings("trial_movements", self.trial_movements))
-        check_meta(self.meta)  # session_checks: each value, then the values together
+        check_meta(self.meta)  # checks.py: each value, then the values together
         check_session(self)
         self.features.flags.writeable = False
         self.kinematics.flags.writeable = False

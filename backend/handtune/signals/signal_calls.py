@@ -16,8 +16,7 @@ import contextlib
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
-from ..errors import Refused
-from .errors import LiveError
+from ..errors import LiveError, Refused
 from .recording import DEFAULT_RAW_MAX_BYTES, RecordingConfig
 
 #: The names :class:`~.process.LiveProcess` forwards to the live process.
