@@ -7,6 +7,7 @@ hand has come to rest; before the live process answered its calls concurrently t
 
 from __future__ import annotations
 
+import sqlite3
 import threading
 import time
 import uuid
@@ -18,6 +19,7 @@ from handtune.api import Settings
 from handtune.api.server import serve_in_thread
 
 LOOKUP_S = 10.0  # how long the doomed lookups look (the stop must not wait for them)
+POOL = 40  # the server's shared threads (anyio's default limiter)
 
 
 def _wait(get, done, timeout: float, what: str):
@@ -160,3 +162,53 @@ def test_while_a_recording_looks_for_its_stream_other_starts_are_refused_at_once
         assert lookup.is_alive(), "the refusals waited for the lookup"
         lookup.join(LOOKUP_S + 30)
     assert out["response"].status_code == 422 and "nowhere-" in out["response"].text
+
+
+def test_stop_while_every_server_thread_waits_for_the_store(server):
+    """The store is held up (another process holds the database's write lock, so each PATCH
+    waits for it with the store's own lock taken) and more PATCHes than the server has threads
+    are waiting. The stop used to need one of those threads; now it has its own, answers while
+    they all still wait, and its audit row follows once the store is free."""
+    running, client, decoder = server
+    _drive(client, decoder)
+    session = client.get("/api/sessions").json()[0]["id"]
+    store_lock = running.app.state.store.db._lock
+
+    def store_held() -> bool:
+        if store_lock.acquire(blocking=False):
+            store_lock.release()
+            return False
+        return True
+
+    blocker = sqlite3.connect(running.app.state.store.data_dir / "handtune.db", timeout=1)
+    blocker.execute("BEGIN IMMEDIATE")
+    try:
+        with httpx.Client(base_url=running.url, headers=running.headers, timeout=600,
+                          limits=httpx.Limits(max_connections=POOL + 8)) as crowd:
+            waiting = [_in_thread(lambda i=i: crowd.patch(f"/api/sessions/{session}", json={
+                "notes": f"held up {i}", "reason": "test"})) for i in range(POOL + 4)]
+            _wait(store_held, bool, 30, "a PATCH waiting for the database with the store's lock")
+            _wait(lambda: sum(t.name.startswith("AnyIO worker") for t in threading.enumerate()),
+                  lambda n: n >= POOL, 60, "the server's threads taken by waiting PATCHes")
+            answered, out = _in_thread(lambda: client.post("/api/live/stop",
+                                                           json={"reason": "held-up store"}))
+            answered.join(20)
+            assert not answered.is_alive(), "the stop waited for the server's thread pool"
+            assert out["response"].status_code == 200, out["response"].text
+            assert out["response"].json()["state"] in ("stopping", "stopped")
+            status = _wait(running.app.state.live.service.status,
+                           lambda s: s["state"] == "stopped", 10, "the ramp to rest")
+            assert status["last"]["command"] == [0.0] * 6
+            # each waits up to the store's busy timeout in turn: nearly all are still waiting
+            assert sum(t.is_alive() for t, _ in waiting) >= POOL, "the store was not held up"
+            blocker.rollback()
+            for thread, _ in waiting:
+                thread.join(120)
+    finally:
+        blocker.close()
+    codes = [r["response"].status_code for _, r in waiting]
+    assert set(codes) <= {200, 503} and codes.count(200) >= POOL, codes
+    rows = _wait(lambda: client.get("/api/audit").json(),
+                 lambda rows: any(r.get("reason") == "held-up store" for r in rows), 20,
+                 "the stop's audit row")
+    assert [r["path"] for r in rows if r.get("reason") == "held-up store"] == ["live.stop"]

@@ -10,6 +10,7 @@ import dataclasses
 import gc
 import logging
 from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import anyio
@@ -124,6 +125,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         bridge: LiveBridge | None = None
         app.state.store, app.state.jobs = store, runner
         app.state.live = None
+        # POST /api/live/stop runs here, never in the shared thread pool that long requests fill
+        app.state.stop_lane = ThreadPoolExecutor(max_workers=4, thread_name_prefix="handtune-stop")
         maintenance: asyncio.Task | None = None
         try:
             # Accounts first: the first start's admin owns the printed token.
@@ -167,6 +170,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     bridge.stop()  # the hand ramps to rest, the live process ends
                 except Exception:
                     log.exception("the live process did not stop cleanly")
+            app.state.stop_lane.shutdown(wait=True)  # a stop's audit row still on its way
             runner.stop()
             store.close()
 

@@ -214,6 +214,10 @@ def install_handlers(app: FastAPI) -> None:
             log.error("%s %s: database full: %s", request.method, request.url.path, exc)
             error = storage_full(exc, f"{request.method} {request.url.path}")
             return error_response(error.status, error.detail)
+        if "database is locked" in str(exc):  # another process held the write lock too long
+            return error_response(503, f"{request.method} {request.url.path}: the store is busy "
+                                       "(another process holds its write lock); try again",
+                                  headers={"Retry-After": "1"})
         return _internal_response(request, exc)
 
     @app.exception_handler(SessionError)

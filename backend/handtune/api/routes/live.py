@@ -4,9 +4,12 @@ and the hand-matching task. Request and response models, status codes and calls 
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import dataclasses
 import logging
 import typing
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Request, WebSocket
@@ -21,6 +24,13 @@ from ..schemas import Reason, Strict
 from ..sockets import run_until_first_done, until_disconnect
 
 log = logging.getLogger(__name__)
+
+STOP_AUDIT_WAIT_S = 1.0  # how long a stop's answer waits for its audit row
+
+
+def _log_failure(future: Future[Any]) -> None:
+    if future.exception() is not None:
+        log.error("the audit row of a live stop was not written", exc_info=future.exception())
 
 router = APIRouter(tags=["live"])
 
@@ -222,17 +232,27 @@ def start_live(body: StartRequest, request: Request, store: StoreDep,
 
 
 @router.post("/api/live/stop", response_model=LiveOut)
-def stop_live(request: Request, store: StoreDep, actor: ActorDep,
-              body: StopAction | None = None) -> dict[str, Any]:
+async def stop_live(request: Request, store: StoreDep, actor: ActorDep,
+                    body: StopAction | None = None) -> dict[str, Any]:
     """Ramp every command to rest, then stop (cancels a real-time task and a start still
-    opening its source). Answers within milliseconds whatever the live process is doing:
-    state ``stopping`` while the ramp runs (``wait``: once at rest). Audited (``live.stop``)."""
+    opening its source). Answers within milliseconds whatever the live process or the rest of
+    the server is doing: state ``stopping`` while the ramp runs (``wait``: once at rest).
+    Audited (``live.stop``)."""
     bridge = _live(request)
-    before = bridge.service.status()
-    status = bridge.service.stop(wait=bool(body and body.wait))
+    lane: ThreadPoolExecutor = request.app.state.stop_lane
+    loop = asyncio.get_running_loop()
+    # The stop's own threads: the shared pool may be full of requests waiting for the store.
+    before = await loop.run_in_executor(lane, bridge.service.status)
+    status = await loop.run_in_executor(lane, bridge.service.stop, bool(body and body.wait))
     if before.get("state") not in (None, "stopped"):
-        record_live(store, actor, "live.stop", {**before, "state": status.get("state")},
-                    reason=(body.reason if body else None) or "stop live decoding")
+        audit = lane.submit(record_live, store, actor, "live.stop",
+                            {**before, "state": status.get("state")},
+                            reason=(body.reason if body else None) or "stop live decoding")
+        audit.add_done_callback(_log_failure)
+        # The row is written before the answer unless the store is held up: then the answer
+        # goes now (the hand is already ramping) and the row follows on the stop's lane.
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(audit)), STOP_AUDIT_WAIT_S)
     return status
 
 
