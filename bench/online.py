@@ -3,7 +3,7 @@
 
     .venv/bin/python bench/online.py [--seeds fresh|calibration|both] [--participants 6]
                                      [--trials 4] [--workers 2] [--behaviour JSON]
-                                     [--json OUT]
+                                     [--signals JSON] [--online-signals JSON] [--json OUT]
 
 For each preset (amputee-emg ~ S6, amputee-neural ~ S7) and each of ``--participants``
 participants (seeds CALIBRATION_SEEDS, which the behaviour was tuned on, and FRESH_SEEDS,
@@ -22,6 +22,12 @@ number the median over participants (changes: the median of each participant's o
 Takes ~10-20 CPU-s per participant (61 k ticks): ~2 min for one seed set of 2 x 6
 participants on 2 cores, twice that for ``--seeds both``. docs/simulator.md has the results;
 bench/product_loop.py is the product's own loop (per-DOF parameters, through the API).
+
+Sensitivity checks (docs/simulator.md, "Issue 24: the causes, switched one at a time"):
+``--behaviour`` overrides fields of the online :class:`~handtune.simulate.Behaviour`,
+``--signals`` fields of the :class:`~handtune.simulate.Preset` for the training session and
+the task alike (the same electrodes), ``--online-signals`` for the task only (a what-if: the
+decoder is trained on the preset's signals).
 """
 
 from __future__ import annotations
@@ -68,16 +74,24 @@ METRICS = ("intended_rmse", "unintended_rmse", "hold_s")
 
 
 def run_participant(preset: str, seed: int, trials: int,
-                    behaviour: dict[str, Any] | None = None) -> dict[str, Any]:
-    """One participant: offline evaluation and the online task (runs in a worker process)."""
+                    behaviour: dict[str, Any] | None = None,
+                    signals: dict[str, Any] | None = None,
+                    online_signals: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One participant: offline evaluation and the online task (runs in a worker process).
+    ``signals`` replace fields of the preset in the training session and the task,
+    ``online_signals`` in the task only."""
+    import dataclasses
+
     from handtune.decoder import default_parameters
     from handtune.evaluate import TrialScorer, fit_on_split, optimize_decoder
     from handtune.evaluate.study import source_comparison
     from handtune.live import LiveParams, LiveService, SimulatorSource, TaskConfig
     from handtune.simulate import MOVEMENTS_16, Participant, simulate_session
+    from handtune.simulate import PRESETS as SIMULATED
 
     started = time.perf_counter()
-    session = simulate_session(preset, seed)
+    trained_on = dataclasses.replace(SIMULATED[preset], **(signals or {}))
+    session = simulate_session(trained_on, seed)
     decoder, train, test = fit_on_split(session, seed=seed)
     scorer = TrialScorer(decoder, session, test)
     uniform = optimize_decoder(decoder, session, test, mode="uniform")
@@ -107,7 +121,8 @@ def run_participant(preset: str, seed: int, trials: int,
     config = TaskConfig(
         movements=tuple((label, tuple(float(v) for v in d)) for label, d in MOVEMENTS_16),
         trials=trials, conditions=CONDITIONS, seed=seed)
-    participant = Participant.from_preset(preset, seed)
+    participant = Participant.from_preset(
+        dataclasses.replace(trained_on, **(online_signals or {})), seed)
     changes = {k: tuple(v) if isinstance(v, list) else v for k, v in (behaviour or {}).items()}
     acting = participant.online_behaviour().replace(**changes)
     service = LiveService()
@@ -284,6 +299,11 @@ def main() -> None:
     parser.add_argument("--behaviour", type=json.loads, default=None, metavar="JSON",
                         help='override Behaviour fields, e.g. \'{"spill_sd": 0.2}\' '
                              "(a sensitivity check; the tables then describe that participant)")
+    parser.add_argument("--signals", type=json.loads, default=None, metavar="JSON",
+                        help='override Preset fields in training and task, e.g. '
+                             '\'{"muscle_noise": 0.1}\'')
+    parser.add_argument("--online-signals", type=json.loads, default=None, metavar="JSON",
+                        help="override Preset fields in the task only (a what-if)")
     parser.add_argument("--json", help="write every participant's numbers and the summaries")
     args = parser.parse_args()
     from handtune.evaluate.study import limit_blas_threads
@@ -296,7 +316,8 @@ def main() -> None:
     started = time.perf_counter()
     runs: dict[str, list[dict]] = {name: [] for name in sets}
     with cf.ProcessPoolExecutor(args.workers, initializer=limit_blas_threads) as pool:
-        futures = {pool.submit(run_participant, preset, seed, args.trials, args.behaviour): name
+        futures = {pool.submit(run_participant, preset, seed, args.trials, args.behaviour,
+                               args.signals, args.online_signals): name
                    for name, preset, seed in jobs}
         for done, future in enumerate(cf.as_completed(futures), 1):
             r = future.result()
