@@ -110,6 +110,35 @@ def test_a_dead_zone_is_overcome_by_a_harder_push():
     assert reached[3.0] < reached[1.0] - 8
 
 
+def test_a_learned_dead_zone_speeds_the_onset_through_a_threshold():
+    # learn_onset (off as calibrated): the participant learns where the hand starts to move and
+    # jumps across that dead zone; on a threshold hand the reach's first 1.5 s get closer to
+    # the target than with the gain model alone, and no dead zone is believed without one.
+    targets = trials(8)
+
+    def onset_error(b: Behaviour, threshold: float) -> tuple[float, Controller]:
+        c = controller(b)
+        commands, _, _ = toy_loop(c, targets, threshold=threshold)
+        starts = [i * 240 + 30 + 9 + 8 for i in range(4, 8)]  # after reaction and lag
+        return float(np.mean([np.mean((commands[a:a + 45, 0] - 0.5) ** 2) for a in starts])), c
+
+    plain, _ = onset_error(QUIET, 0.16)
+    learned, c = onset_error(QUIET.replace(learn_onset=0.6), 0.16)
+    assert learned < 0.6 * plain
+    # The toy hand's dead zone is the threshold (0.16) and its slope beyond 1 / (1 - 0.16);
+    # the other direction gets the generalised share only.
+    assert c.onset[0, 0] == pytest.approx(0.16, abs=0.02)
+    assert c.gain[0, 0] == pytest.approx(1 / 0.84, abs=0.05)
+    assert c.onset[0, 1] < 0.7 * c.onset[0, 0]
+    _, none = onset_error(QUIET.replace(learn_onset=0.6), 0.0)
+    assert np.all(none.onset == 0.0)
+    # Off, the participant is the calibrated one: the same intent tick for tick.
+    a = toy_loop(controller(QUIET), targets, threshold=0.16)[1]
+    b = toy_loop(controller(QUIET.replace(learn_onset=0.0, onset_floor=0.2)), targets,
+                 threshold=0.16)[1]
+    np.testing.assert_array_equal(a, b)
+
+
 def test_the_gain_model_is_learned_from_what_the_hand_shows():
     # A hand twice as sensitive as expected: the first reach overshoots; a few trials later
     # the participant believes the gain and plans the right effort.

@@ -34,6 +34,11 @@ they intend (the 6-DOF intent that drives :class:`~.participant.ParticipantStrea
    on the DOFs the target does not move, a co-activation drawn per movement (``spill_sd``
    times a unit normal, times the planned effort's largest magnitude).
 
+Optionally (``learn_onset`` > 0; off as calibrated, docs/simulator.md "Causes 2 and 3") the
+participant also learns where the hand starts to move (a threshold's dead zone): the internal
+model's effort when the hand is first seen to leave rest; they then plan ``onset + target /
+g``, jump across the believed dead zone at a movement's start and predict the hand with it.
+
 ``wobble`` and ``involuntary`` are the shares of the preset's slow multiplicative and
 additive fluctuations (``Preset.wobble_sd``, ``Preset.involuntary_sd``: open-loop mimicry
 without feedback) that remain in the feature stream online; the drift and motor noise above
@@ -91,6 +96,9 @@ class Behaviour:
     involuntary_moved: float | None = 0.0  # that share on the DOFs moved (None: the same)
     predict: float = 1.0  # share of the internal model's prediction in the seen error
     hand_tau_s: float = 0.45  # the hand's lag in that internal model
+    learn_onset: float = 0.0  # learning rate of a believed dead zone (0: none; tried 0.6)
+    onset_limit: float = 0.5  # believed dead zones stay below this effort
+    onset_floor: float = 0.05  # a smaller dead zone goes unnoticed
 
     @classmethod
     def proportional(cls, correction: float = 0.3, integral: float = 0.0,
@@ -146,6 +154,10 @@ class Controller:
         self._model = np.zeros(self.n)  # effort through the believed hand's lag
         self._slot = 0
         self.gain = np.ones((self.n, 2))
+        self.onset = np.zeros((self.n, 2))  # believed effort at which the hand starts moving
+        self._onset_seen = np.full(self.n, np.nan)  # this movement's observation of it
+        self._onset_open = False  # still looking for where this movement's hand starts
+        self._jump: np.ndarray | None = None  # the planned jump across the dead zone
         self.target = np.zeros(self.n)
         self._target_key = self.target.tobytes()
         self.effort = np.zeros(self.n)
@@ -203,14 +215,22 @@ class Controller:
         else:
             s, ds = _min_jerk(tau / b.ramp_s)
             plan = self._start + (self._goal - self._start) * (s + b.lead_s / b.ramp_s * ds)
+            if self._jump is not None:  # from rest across the believed dead zone at once
+                plan = np.where(s > 0.0, plan + self._jump * (1.0 - s), plan)
+        if self._onset_open:
+            self._observe_onset(tau, seen, modelled)
         error = self.target - seen
         if b.predict:
             # A Smith predictor (Miall, Weir, Wolpert & Stein 1993): what the hand does beyond
-            # the internal model (noise, co-activation, a wrong gain) is seen late; the rest
-            # of the error is the effort not yet visible, predicted by the model now.
-            g = np.where(self.effort >= 0, self.gain[:, 0], self.gain[:, 1])
-            disturbance = seen - g * modelled
-            predicted = self.target - disturbance - g * (plan + self._integral)
+            # the internal model (noise, co-activation, a wrong gain, a dead zone) is seen
+            # late; the rest of the error is the effort not yet visible, predicted now.
+            if b.learn_onset:  # a believed dead zone: the gain beyond it, per direction
+                disturbance = seen - self._believed_hand(modelled)
+                predicted = self.target - disturbance - self._believed_hand(plan + self._integral)
+            else:
+                g = np.where(self.effort >= 0, self.gain[:, 0], self.gain[:, 1])
+                disturbance = seen - g * modelled
+                predicted = self.target - disturbance - g * (plan + self._integral)
             error = (1.0 - b.predict) * error + b.predict * predicted
         if b.band > 0:
             error -= np.minimum(np.maximum(error, -b.band), b.band)
@@ -239,12 +259,34 @@ class Controller:
     def _believed(self, direction: np.ndarray) -> np.ndarray:
         return np.where(direction >= 0, self.gain[:, 0], self.gain[:, 1])
 
+    def _believed_hand(self, effort: np.ndarray) -> np.ndarray:
+        """What the internal model says the hand shows for ``effort``: the believed gain
+        beyond the believed dead zone of each direction."""
+        onset = np.where(effort >= 0, self.onset[:, 0], self.onset[:, 1])
+        return self._believed(effort) * np.sign(effort) * np.maximum(np.abs(effort) - onset, 0.0)
+
+    def _observe_onset(self, tau: float, seen: np.ndarray, modelled: np.ndarray) -> None:
+        """The first time this movement's hand is seen to leave rest on a target DOF, the
+        internal model's effort then, less what the believed gain needs to show that much,
+        is where the hand starts to move (0 if it moved before the participant did)."""
+        sign = np.sign(self.target)
+        moving = self._moved & np.isnan(self._onset_seen) & (seen * sign > self.behaviour.still)
+        if moving.any():
+            beyond = self.behaviour.still / self._believed(self.target)
+            level = (np.maximum(modelled * sign - beyond, 0.0) if tau >= 0.0
+                     else np.zeros(self.n))
+            self._onset_seen = np.where(moving, level, self._onset_seen)
+        if not np.isnan(self._onset_seen[self._moved]).any():
+            self._onset_open = False
+
     def _per_gain(self, error: np.ndarray) -> np.ndarray:
         """Attention / the believed gain of the direction each DOF is driven in."""
         return np.where(error >= 0.0, self._inverse[0], self._inverse[1])
 
     def _new_target(self, target: np.ndarray) -> None:
         b = self.behaviour
+        if b.learn_onset > 0:
+            self._learn_onset()
         if b.learn > 0 and self._n_sum:
             self._learn(self._sum_effort / self._n_sum, self._sum_command / self._n_sum)
         self._sum_effort[:] = 0.0
@@ -257,6 +299,8 @@ class Controller:
         if b.spill_sd:
             self._spill_unit = self._rng.normal(0.0, b.spill_sd, self.n)
         self._aim(target)
+        self._onset_seen = np.full(self.n, np.nan)
+        self._onset_open = b.learn_onset > 0 and bool(np.any(target))
 
     def _track(self, target: np.ndarray) -> None:
         """A small change of the seen target: the goal follows it (same movement)."""
@@ -266,7 +310,13 @@ class Controller:
 
     def _aim(self, target: np.ndarray) -> None:
         b = self.behaviour
-        self._goal = target / self._believed(target)
+        sign = np.sign(target)
+        onset = np.where(target >= 0, self.onset[:, 0], self.onset[:, 1]) * sign
+        self._goal = onset + target / self._believed(target)
+        # The inverse model from rest: the effort jumps to the believed dead zone's edge, then
+        # the hand's share follows the planned ramp (a DOF already moving just ramps).
+        from_rest = (sign != 0) & (self._start * sign <= 0.0)
+        self._jump = np.where(from_rest, onset, 0.0) if np.any(onset[from_rest]) else None
         self.target, self._target_key = target, target.tobytes()
         # Correction rates per error sign: a target's DOFs in the target's direction (a
         # gentler correction where the hand is believed more sensitive), the others in the
@@ -286,14 +336,29 @@ class Controller:
         b = self.behaviour
         for d in np.flatnonzero(self.target):
             sign = np.sign(self.target[d])
-            if effort[d] * sign <= 0.05:
-                continue  # too little effort along the target to tell a gain
-            observed = float(np.clip(command[d] / effort[d], *b.gain_range))
             j = 0 if sign > 0 else 1
+            beyond = (effort[d] - sign * self.onset[d, j]) * sign  # effort past the dead zone
+            if beyond <= 0.05:
+                continue  # too little effort along the target to tell a gain
+            observed = float(np.clip(command[d] * sign / beyond, *b.gain_range))
             own = self.gain[d, j]
             self.gain += b.learn * b.generalise * (observed - self.gain)
             self.gain[d, j] = own + b.learn * (observed - own)
         np.clip(self.gain, *b.gain_range, out=self.gain)
+
+    def _learn_onset(self) -> None:
+        """Trial-by-trial update of the believed dead zone from the movement just ended."""
+        b = self.behaviour
+        for d in np.flatnonzero(self.target * np.isfinite(self._onset_seen)):
+            j = 0 if self.target[d] > 0 else 1
+            observed = min(float(self._onset_seen[d]), b.onset_limit)
+            if observed < b.onset_floor:
+                observed = 0.0  # too small to tell from the loop's own lag
+            own = self.onset[d, j]
+            # Generalised as the gain is: a slope believed beyond a dead zone needs that zone.
+            self.onset += b.learn_onset * b.generalise * (observed - self.onset)
+            self.onset[d, j] = own + b.learn_onset * (observed - own)
+        self._onset_seen = np.full(self.n, np.nan)
 
     def _noise(self) -> np.ndarray:
         """This tick's multiplicative effort noise: drift + motor noise + tremor."""
