@@ -10,15 +10,13 @@ import numpy as np
 import pytest
 
 from handtune.decoder import Decoder, modify
-from handtune.decoder.stages import (
+from handtune.decoder.stages import staged_command
+from handtune.decoder.stages.competition import (
     COMPETING_THRESHOLD_MAX,
-    LatchState,
     competition_level,
-    latch_column,
-    latch_filter,
-    lock_and_link,
     modify_competing,
 )
+from handtune.decoder.stages.latch import LatchState, latch_column, latch_filter
 from handtune.live import LiveLoop, LiveParams, VirtualClock
 from handtune.live.control import control_step, latching_step
 from handtune.live.sources import ReplaySource
@@ -126,6 +124,11 @@ def test_competition_level_ignores_the_dof_itself_and_disabled_dofs():
     active = np.array([True, True, True, True, True, False])
     np.testing.assert_array_equal(competition_level(x, active),
                                   [[0.3, 0.9, 0.9, 0.9, 0.9, 0.9]])
+
+
+def lock_and_link(command, lock, link):
+    return staged_command(command, {k: v for k, v in (("lock", lock), ("link", link))
+                                    if v is not None})
 
 
 def test_lock_and_link():

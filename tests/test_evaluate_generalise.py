@@ -102,14 +102,15 @@ def test_stages_yield_step_by_step_for_reach(weak):
     strong = np.full(3, 2.0)  # competition this strong holds DOF 1 back
     before = windows.reached(scorer.output(t, g, competition=strong))
     assert (before[1] < windows.required[1]).any()
-    _, _, _, competition, peaks = ensure_reachable(scorer, windows, t, g, None, strong, (0.5, 3.0))
+    _, _, stages, peaks = ensure_reachable(scorer, windows, t, g, {"competition": strong},
+                                           (0.5, 3.0))
     assert (peaks >= windows.required - 1e-6).all()
-    assert competition[1] == 0.5  # halved twice, kept: not switched off (before: 0)
+    assert stages["competition"][1] == 0.5  # halved twice, kept: not switched off (before: 0)
     latch = np.full(3, 3.0)  # a latch this tight holds it back too: widened, kept
-    _, _, kept, competition, peaks = ensure_reachable(scorer, windows, t, g, latch,
-                                                      np.full(3, 0.5), (0.5, 3.0))
+    _, _, stages, peaks = ensure_reachable(
+        scorer, windows, t, g, {"latch": latch, "competition": np.full(3, 0.5)}, (0.5, 3.0))
     assert (peaks >= windows.required - 1e-6).all()
-    assert kept[1] == pytest.approx(3000.0) and competition[1] == 0.5
+    assert stages["latch"][1] == pytest.approx(3000.0) and stages["competition"][1] == 0.5
 
 
 def test_nested_protocol_can_tune_on_the_decoders_own_training_trials(weak):

@@ -45,7 +45,9 @@ def scorer(session):
 def test_cli_names_are_the_librarys():
     assert cli.OBJECTIVES == optimize_module.OBJECTIVES
     assert cli.DEFAULT_OBJECTIVE == optimize_module.DEFAULT_OBJECTIVE
-    assert cli.STAGES == optimize_module.STAGES
+    from handtune.cli.tuning import _stage_names
+
+    assert _stage_names(",".join(optimize_module.stage_names())) == optimize_module.stage_names()
     from handtune.cli import tuning as cli_tuning
     from handtune.evaluate.tuning import NESTED_TUNING
 
@@ -95,8 +97,7 @@ def test_tuned_stages_start_off_and_help_their_objective(scorer):
     np.testing.assert_array_equal(plain.thresholds, staged.thresholds)  # tuned after them
     assert staged.objective <= plain.objective * 1.01
     # The scores are those of the stages applied.
-    output = scorer.output(staged.thresholds, staged.gains, latch=staged.latch,
-                           competition=staged.competition)
+    output = scorer.output(staged.thresholds, staged.gains, stages=staged.stage_arrays)
     assert scorer.scores(output).unintended_rmse == pytest.approx(staged.unintended_rmse)
     with pytest.raises(ValueError, match="stages"):
         optimize_parameters(scorer, stages=("smoothing",))
@@ -134,10 +135,11 @@ def test_nested_protocol_carries_the_stages(session4):
     decoder, _, _ = fit_on_split(session4)
     tuned = tune_parameters(decoder, session4, "nested", stages=("latch", "competition"),
                             max_intended_increase=0.05)
-    assert tuned.latch is not None and tuned.competition is not None
+    assert set(tuned.stage_arrays) == {"latch", "competition"}
     assert tuned.result.constraint is not None
     uncued = ~(decoder.cued_.any(axis=1))
-    assert np.all(np.isnan(tuned.latch[uncued])) and np.all(tuned.competition[uncued] == 0)
+    assert np.all(np.isnan(tuned.stage_arrays["latch"][uncued]))
+    assert np.all(tuned.stage_arrays["competition"][uncued] == 0)
 
 
 def test_evaluate_session_reports_weight_constraint_and_stages(session, session4):

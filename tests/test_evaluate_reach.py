@@ -91,8 +91,7 @@ def test_every_cued_direction_reaches_its_cue(weak, stages):
     session, decoder, scorer = weak
     result = optimize_decoder(decoder, session, scorer.trials, stages=stages)
     assert result.reachable and len(result.reach) == 6
-    output = scorer.output(result.thresholds, result.gains, latch=result.latch,
-                           competition=result.competition)
+    output = scorer.output(result.thresholds, result.gains, stages=result.stage_arrays)
     for d in range(3):
         for sign in (1.0, -1.0):
             peak, amplitude = _peaks(scorer, output, d, sign)

@@ -1,6 +1,6 @@
 """The clinician's parameter model: per DOF, a [positive, negative] threshold and gain, a
-control mode and an enable switch, and the optional output stages (latching filter, DOF
-competition, leak of the leaky mode, lock, link), one frozen :class:`ParamSet` per version
+control mode and an enable switch, and the optional output stages (one field each, from the
+stage registry, :mod:`handtune.decoder.stages`), one frozen :class:`ParamSet` per version
 (docs/design.md, "Output modification", "Output stages" and "Control").
 
 This module is the one place for the parameters' defaults, modes and bounds: the store persists
@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .decoder import DEFAULT_GAIN, DEFAULT_THRESHOLD, default_parameters, effective_gains
-from .decoder.stages import COMPETITION_MAX, LATCH_MAX
+from .decoder import stages as registry
+from .decoder.stages.leak import DEFAULT_LEAK, LEAK_MAX  # noqa: F401 - the control's, from here
 
 if TYPE_CHECKING:  # only a type here; the parameter model imports with numpy alone
     from .decoder import Decoder
@@ -35,15 +36,24 @@ MODES = (POSITION, VELOCITY, LEAKY, LATCHING)
 DEFAULT_MODE = POSITION
 DIRECTIONS = ("pos", "neg")
 FIELDS = ("threshold", "gain")
-LEAK_MAX = 10.0  # 1/s; at 30 Hz a tick leaks at most a third of the command
-DEFAULT_LEAK = 1.0
-#: The optional per-DOF stage fields and their defaults (today's behaviour: all off).
-STAGE_FIELDS = ("latch", "competition", "leak", "lock", "link")
+
+
+def _stage_limits(stage: registry.Stage) -> dict[str, Any]:
+    if stage.kind != "number":
+        return {"default": stage.default}
+    out: dict[str, Any] = {"min": stage.minimum, "max": stage.maximum,
+                           "min_exclusive": stage.min_exclusive,
+                           "max_exclusive": stage.max_exclusive, "default": stage.default}
+    if stage.nullable:
+        out["off"] = None
+    return out
 
 
 def limits() -> dict[str, Any]:
     """The bounds every parameter value must keep, as the API reports them to the page
-    (``GET /api/limits``): thresholds in [0, 0.95), gains in [0, 10], the modes."""
+    (``GET /api/limits``): thresholds in [0, 0.95), gains in [0, 10], the modes, each
+    stage's limits by its name, ``stages`` their names and ``stage_registry`` their
+    descriptions (the page builds its stage controls from them)."""
     return {
         "threshold": {"min": 0.0, "max": THRESHOLD_MAX, "max_exclusive": True,
                       "default": DEFAULT_THRESHOLD},
@@ -51,14 +61,9 @@ def limits() -> dict[str, Any]:
         "modes": list(MODES),
         "default_mode": DEFAULT_MODE,
         "directions": list(DIRECTIONS),
-        "latch": {"min": 0.0, "max": LATCH_MAX, "min_exclusive": True, "max_exclusive": False,
-                  "default": None, "off": None},
-        "competition": {"min": 0.0, "max": COMPETITION_MAX, "max_exclusive": False,
-                        "default": 0.0},
-        "leak": {"min": 0.0, "max": LEAK_MAX, "max_exclusive": False, "default": DEFAULT_LEAK},
-        "lock": {"min": -1.0, "max": 1.0, "max_exclusive": False, "default": None},
-        "link": {"default": None},
-        "stages": list(STAGE_FIELDS),
+        **{s.name: _stage_limits(s) for s in registry.stages()},
+        "stages": list(registry.names()),
+        "stage_registry": [s.describe() for s in registry.stages()],
     }
 
 
@@ -83,21 +88,30 @@ class Pair:
 
 @dataclasses.dataclass(frozen=True)
 class DofParams:
-    """One DOF. The stage fields (docs/design.md, "Output stages") default to off: ``latch``
-    None (the latching filter's C otherwise), ``competition`` 0, ``leak`` (the leaky mode's
-    rate, 1/s), ``lock`` None (a command position in [-1, 1] otherwise), ``link`` None (the
-    name of the DOF whose command this one follows otherwise)."""
+    """One DOF. Its stage values (docs/design.md, "Output stages") are read by the stage's
+    name, ``dof.<stage>`` (the stage's default, off, unless set); ``stages`` holds the
+    (name, value) pairs away from their defaults, so a set without stages equals one
+    stored before they existed."""
 
     name: str
     threshold: Pair
     gain: Pair
     mode: str = DEFAULT_MODE
     enabled: bool = True
-    latch: float | None = None
-    competition: float = 0.0
-    leak: float = DEFAULT_LEAK
-    lock: float | None = None
-    link: str | None = None
+    stages: tuple[tuple[str, Any], ...] = ()
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name == "stages":  # not set yet (copy, unpickling)
+            raise AttributeError(name)
+        try:
+            return self.stage(name)
+        except ValueError:
+            raise AttributeError(name) from None
+
+    def stage(self, name: str) -> Any:
+        """A stage's value (its default unless set); ValueError for an unknown stage."""
+        default = registry.get(name).default
+        return dict(self.stages).get(name, default)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -106,11 +120,7 @@ class DofParams:
             "gain": self.gain.to_dict(),
             "mode": self.mode,
             "enabled": self.enabled,
-            "latch": self.latch,
-            "competition": self.competition,
-            "leak": self.leak,
-            "lock": self.lock,
-            "link": self.link,
+            **{s.name: self.stage(s.name) for s in registry.stages()},
         }
 
 
@@ -137,26 +147,18 @@ class ParamSet:
         return thresholds, effective_gains(gains, enabled), enabled, tuple(d.mode for d in self.dofs)
 
     def tuned_stages(self) -> dict[str, Any] | None:
-        """The optimiser's stages of this set in JSON form (``{"latch": [C or None],
-        "competition": [c]}``), None when both are off on every DOF."""
-        if all(d.latch is None and d.competition == 0 for d in self.dofs):
+        """The optimiser's (tunable) stages of this set in JSON form (``{name: [value per
+        DOF]}``, every tunable stage), None when all are at their defaults on every DOF."""
+        tunable = registry.tunable_names()
+        if not any(name in tunable for d in self.dofs for name, _ in d.stages):
             return None
-        return {"latch": [d.latch for d in self.dofs],
-                "competition": [d.competition for d in self.dofs]}
+        return {name: [d.stage(name) for d in self.dofs] for name in tunable}
 
     def stage_arrays(self) -> dict[str, np.ndarray]:
-        """The stages as arrays: ``latch`` (D,) C or NaN (off), ``competition`` (D,),
-        ``leak`` (D,), ``lock`` (D,) position or NaN, ``link`` (D,) leader index or -1."""
-        names = self.names
-        nan = float("nan")
-        return {
-            "latch": np.array([nan if d.latch is None else d.latch for d in self.dofs]),
-            "competition": np.array([d.competition for d in self.dofs], dtype=np.float64),
-            "leak": np.array([d.leak for d in self.dofs], dtype=np.float64),
-            "lock": np.array([nan if d.lock is None else d.lock for d in self.dofs]),
-            "link": np.array([-1 if d.link is None else names.index(d.link)
-                              for d in self.dofs], dtype=np.int64),
-        }
+        """Every stage as a (D,) array (:meth:`~handtune.decoder.stages.Stage.to_array`: NaN
+        where a nullable stage is off, a linked DOF's leader index or -1)."""
+        return {s.name: s.to_array([d.stage(s.name) for d in self.dofs], self.names)
+                for s in registry.stages()}
 
     def leaves(self) -> dict[str, Any]:
         """Every leaf by dotted path: ``{"thumb_flex.threshold.pos": 0.2, ...}``."""
@@ -168,8 +170,8 @@ class ParamSet:
                     out[f"{d.name}.{field}.{direction}"] = getattr(pair, direction)
             out[f"{d.name}.mode"] = d.mode
             out[f"{d.name}.enabled"] = d.enabled
-            for field in STAGE_FIELDS:
-                out[f"{d.name}.{field}"] = getattr(d, field)
+            for stage in registry.stages():
+                out[f"{d.name}.{stage.name}"] = d.stage(stage.name)
         return out
 
 
@@ -220,7 +222,7 @@ def dof_from_dict(path: str, value: Any) -> DofParams:
     """Validate one DOF's JSON object (thresholds in [0, 0.95), gains in [0, 10], finite)."""
     if not isinstance(value, Mapping):
         raise ParamsError(path, "expected an object")
-    allowed = {"name", "threshold", "gain", "mode", "enabled", *STAGE_FIELDS}
+    allowed = {"name", "threshold", "gain", "mode", "enabled", *registry.names()}
     extra = sorted(set(value) - allowed)
     if extra:
         raise ParamsError(f"{path}.{extra[0]}", "unknown field")
@@ -235,51 +237,36 @@ def dof_from_dict(path: str, value: Any) -> DofParams:
         raise ParamsError(f"{path}.enabled", f"expected true or false, got {enabled!r}")
     if not isinstance(value["name"], str):
         raise ParamsError(f"{path}.name", "expected a string")
-    latch = value.get("latch")
-    if latch is not None:
-        latch = _number(f"{path}.latch", latch, LATCH_MAX, True)
-        if latch == 0:
-            raise ParamsError(f"{path}.latch", "must be > 0 (null switches the latch off)")
-    lock = value.get("lock")
-    if lock is not None:
-        if isinstance(lock, bool) or not isinstance(lock, (int, float, np.integer, np.floating)):
-            raise ParamsError(f"{path}.lock", f"expected a number or null, got "
-                                              f"{type(lock).__name__}")
-        lock = float(lock)
-        if not -1.0 <= lock <= 1.0:  # also refuses NaN
-            raise ParamsError(f"{path}.lock", f"must be in [-1, 1], got {lock}")
-    link = value.get("link")
-    if link is not None and not isinstance(link, str):
-        raise ParamsError(f"{path}.link", "expected a DOF name or null")
+    threshold = _pair(f"{path}.threshold", value["threshold"], THRESHOLD_MAX, False)
+    gain = _pair(f"{path}.gain", value["gain"], GAIN_MAX, True)
+    stages = []
+    for stage in registry.stages():
+        try:
+            parsed = stage.parse(value.get(stage.name, stage.default))
+        except ValueError as exc:
+            raise ParamsError(f"{path}.{stage.name}", str(exc)) from None
+        if parsed != stage.default:  # only what differs: a set without stages stays equal
+            stages.append((stage.name, parsed))
     return DofParams(
         name=value["name"],
-        threshold=_pair(f"{path}.threshold", value["threshold"], THRESHOLD_MAX, False),
-        gain=_pair(f"{path}.gain", value["gain"], GAIN_MAX, True),
+        threshold=threshold,
+        gain=gain,
         mode=mode,
         enabled=enabled,
-        latch=latch,
-        competition=_number(f"{path}.competition", value.get("competition", 0.0),
-                            COMPETITION_MAX, True),
-        leak=_number(f"{path}.leak", value.get("leak", DEFAULT_LEAK), LEAK_MAX, True),
-        lock=lock,
-        link=link,
+        stages=tuple(stages),
     )
 
 
-def _check_links(dofs: Sequence[DofParams], paths: Sequence[str]) -> None:
-    """A link names another DOF of the set, which is not itself linked (no chains)."""
+def _check_sets(dofs: Sequence[DofParams], paths: Sequence[str]) -> None:
+    """The stages whose value depends on the other DOFs' (a link names another DOF of the
+    set, not itself linked), by each stage's own check."""
     names = [d.name for d in dofs]
-    for d, path in zip(dofs, paths):
-        if d.link is None:
+    for stage in registry.stages():
+        if stage.check_set is None:
             continue
-        if d.link == d.name:
-            raise ParamsError(f"{path}.link", "a DOF cannot follow itself")
-        if d.link not in names:
-            raise ParamsError(f"{path}.link", f"unknown DOF {d.link!r} (this decoder has "
-                                              f"{names})")
-        if dofs[names.index(d.link)].link is not None:
-            raise ParamsError(f"{path}.link", f"{d.link!r} follows another DOF itself; link "
-                                              "to a DOF that is not linked")
+        wrong = stage.check_set([d.stage(stage.name) for d in dofs], names)
+        if wrong is not None:
+            raise ParamsError(f"{paths[wrong[0]]}.{stage.name}", wrong[1])
 
 
 def params_from_dicts(version: int, dofs: Sequence[Any], dof_names: Sequence[str]) -> ParamSet:
@@ -302,7 +289,7 @@ def params_from_dicts(version: int, dofs: Sequence[Any], dof_names: Sequence[str
         raise ParamsError("dofs", f"missing DOF {missing[0]!r} (every DOF must be given)")
     ordered = tuple(by_name[n] for n in dof_names)
     given = {d.name: f"dofs[{i}]" for i, d in enumerate(by_name.values())}
-    _check_links(ordered, [given[d.name] for d in ordered])
+    _check_sets(ordered, [given[d.name] for d in ordered])
     return ParamSet(version, ordered)
 
 
@@ -313,7 +300,7 @@ def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int)
         raise ParamsError("dof", f"unknown DOF {dof!r} (this decoder has {list(names)})")
     index = names.index(dof)
     merged = current.dofs[index].to_dict()
-    extra = sorted(set(patch) - {*FIELDS, "mode", "enabled", *STAGE_FIELDS})
+    extra = sorted(set(patch) - {*FIELDS, "mode", "enabled", *registry.names()})
     if extra:
         raise ParamsError(extra[0], "unknown field")
     for key, value in patch.items():
@@ -333,7 +320,7 @@ def patched(current: ParamSet, dof: str, patch: Mapping[str, Any], version: int)
         raise ParamsError(path, str(exc).split(": ", 1)[1]) from None
     dofs = list(current.dofs)
     dofs[index] = new
-    _check_links(dofs, ["" if i == index else f"dofs[{i}]" for i in range(len(dofs))])
+    _check_sets(dofs, ["" if i == index else f"dofs[{i}]" for i in range(len(dofs))])
     return ParamSet(version, tuple(dofs))
 
 
@@ -367,16 +354,18 @@ def from_arrays(
 def with_arrays(current: ParamSet, thresholds: np.ndarray, gains: np.ndarray,
                 stages: Mapping[str, Any] | None = None) -> ParamSet:
     """``current`` with new (D, 2) thresholds and gains; modes, enable switches and stages
-    kept, except the tuned stages in ``stages`` (an optimiser's ``{"latch": [C or None per
-    DOF], "competition": [c per DOF]}``)."""
+    kept, except the tuned stages in ``stages`` (an optimiser's ``{name: [value per DOF]}``
+    of tunable stages)."""
     new = from_arrays(
         current.version, current.names, thresholds, gains,
         enabled=[d.enabled for d in current.dofs], modes=[d.mode for d in current.dofs],
     )
     tuned = dict(stages or {})
-    unknown = sorted(set(tuned) - {"latch", "competition"})
+    tunable = registry.tunable_names()
+    unknown = sorted(set(tuned) - set(tunable))
     if unknown:
-        raise ParamsError(f"stages.{unknown[0]}", "unknown stage (expected latch, competition)")
+        raise ParamsError(f"stages.{unknown[0]}",
+                          f"unknown stage (expected {', '.join(tunable)})")
     dofs = []
     for i, (old, dof) in enumerate(zip(current.dofs, new.dofs)):
         merged = {**old.to_dict(), "threshold": dof.threshold.to_dict(),

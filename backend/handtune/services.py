@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .decoder import Decoder
+from .decoder import stages as registry
 from .errors import Refused
 from .params import (
     ParamsError,
@@ -100,8 +101,10 @@ def carried_parameters(defaults: Sequence[Mapping[str, Any]],
     out = []
     for d in defaults:
         carried = by_name.get(d["name"])
-        if carried is not None and carried.get("link") not in (None, *names):
-            carried["link"] = None
+        for stage in registry.stages():  # a stage naming a DOF the new decoder lacks: off
+            if (carried is not None and stage.kind == "dof"
+                    and carried.get(stage.name) not in (None, *names)):
+                carried[stage.name] = None
         out.append(carried if carried is not None else dict(d))
     return out
 
@@ -147,9 +150,8 @@ def apply_parameters(store: Store, decoder_id: str, thresholds: Any, gains: Any,
                      based_on: int | None = None, expected_version: int | None = None,
                      what: str = "the optimisation") -> ParamSet:
     """A new parameter version with these (D, 2) thresholds and gains (modes, switches and
-    output stages kept, except the tuned ``stages``: ``{"latch": [...], "competition":
-    [...]}``), audited as the optimiser's, in the name of the account ``user`` who applied
-    it.
+    output stages kept, except the tuned ``stages``: ``{name: [value per DOF]}``), audited
+    as the optimiser's, in the name of the account ``user`` who applied it.
 
     ``based_on``: the version ``what`` (the optimisation) started from. A change made since
     to a value the apply writes is never overwritten: :class:`ApplyConflict` (409) names the

@@ -3,14 +3,14 @@ and :class:`~handtune.params.ParamSet`, whose bounds these models derive from)."
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from ..decoder.stages import COMPETITION_MAX, LATCH_MAX
-from ..evaluate.optimize import DEFAULT_OBJECTIVE, OBJECTIVES, STAGES
+from ..evaluate.optimize import DEFAULT_OBJECTIVE, OBJECTIVES
 from ..movements import TRAINING
-from ..params import DEFAULT_LEAK, GAIN_MAX, LEAK_MAX, MODES, THRESHOLD_MAX
+from ..params import GAIN_MAX, MODES, THRESHOLD_MAX
+from .stage_fields import StageFields, StageNames
 
 Threshold = Annotated[float, Field(ge=0.0, lt=THRESHOLD_MAX, allow_inf_nan=False,
                                    description=f"in [0, {THRESHOLD_MAX})")]
@@ -18,17 +18,6 @@ Gain = Annotated[float, Field(ge=0.0, le=GAIN_MAX, allow_inf_nan=False,
                               description=f"in [0, {GAIN_MAX}]")]
 Mode = Literal[MODES]  # type: ignore[valid-type]
 Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
-Stage = Literal[STAGES]  # type: ignore[valid-type]
-Latch = Annotated[float | None, Field(gt=0.0, le=LATCH_MAX, allow_inf_nan=False, description=(
-    f"the latching filter's C in (0, {LATCH_MAX:g}]; null: off"))]
-Competition = Annotated[float, Field(ge=0.0, le=COMPETITION_MAX, allow_inf_nan=False,
-                                     description=f"DOF competition c in [0, {COMPETITION_MAX}]")]
-Leak = Annotated[float, Field(ge=0.0, le=LEAK_MAX, allow_inf_nan=False,
-                              description=f"the leaky mode's leak in [0, {LEAK_MAX}] per second")]
-Lock = Annotated[float | None, Field(ge=-1.0, le=1.0, allow_inf_nan=False, description=(
-    "the command position the DOF is locked at; null: not locked"))]
-Link = Annotated[str | None, Field(max_length=64, description=(
-    "the DOF whose command this one follows; null: none"))]
 MaxIncrease = Annotated[float | None, Field(ge=0.0, le=10.0, allow_inf_nan=False, description=(
     "search the intended weight for the largest unintended cut whose intended RMSE stays "
     "within (1 + X) x the KF's on the tuning trials; null: no constraint"))]
@@ -53,17 +42,16 @@ class GainPair(Strict):
     neg: Gain
 
 
-class DofParams(Strict):
+class DofParams(StageFields, Strict):
+    """One DOF; its output stages' fields come from the stage registry (:mod:`.stage_fields`)."""
+
+    model_config = ConfigDict(extra="allow", strict=True, allow_inf_nan=False,
+                              json_schema_extra=StageFields.schema_of_stages(False))
     name: str = Field(max_length=64)
     threshold: ThresholdPair
     gain: GainPair
     mode: Mode = "position"
     enabled: bool = True
-    latch: Latch = None
-    competition: Competition = 0.0
-    leak: Leak = DEFAULT_LEAK
-    lock: Lock = None
-    link: Link = None
 
 
 class Params(BaseModel):
@@ -86,22 +74,21 @@ class GainPatch(Strict):
     neg: Gain | None = None
 
 
-class DofPatch(Strict):
-    """A partial update of one DOF, e.g. ``{"threshold": {"pos": 0.3}}``."""
+class DofPatch(StageFields, Strict):
+    """A partial update of one DOF, e.g. ``{"threshold": {"pos": 0.3}}``; a stage's field
+    as in :class:`DofParams` (null: off where the stage allows it, else not changed)."""
 
+    model_config = ConfigDict(extra="allow", strict=True, allow_inf_nan=False,
+                              json_schema_extra=StageFields.schema_of_stages(True))
+    stage_patch: ClassVar[bool] = True
     threshold: ThresholdPatch | None = None
     gain: GainPatch | None = None
     mode: Mode | None = None
     enabled: bool | None = None
-    latch: Latch = None
-    competition: Competition | None = None
-    leak: Leak | None = None
-    lock: Lock = None
-    link: Link = None
     reason: Reason = None
 
     def changes(self) -> dict[str, Any]:
-        """The fields given; ``latch``, ``lock`` and ``link`` given as null switch off."""
+        """The fields given; a nullable stage given as null switches off."""
         out: dict[str, Any] = {}
         for key in ("threshold", "gain"):
             pair = getattr(self, key)
@@ -109,13 +96,10 @@ class DofPatch(Strict):
                 values = pair.model_dump(exclude_none=True)
                 if values:
                     out[key] = values
-        for key in ("mode", "enabled", "competition", "leak"):
+        for key in ("mode", "enabled"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
-        for key in ("latch", "lock", "link"):
-            if key in self.model_fields_set:
-                out[key] = getattr(self, key)
-        return out
+        return {**out, **self.stage_changes()}
 
 
 MAX_VERSION = 2**62  # SQLite INTEGER is 64-bit
@@ -262,8 +246,8 @@ class OptimizeRequest(Strict):
     objective: Objective = Field(DEFAULT_OBJECTIVE, description=(
         "pooled: the pooled intended and unintended means; per-dof: the mean over DOFs of "
         "each DOF's intended and unintended means"))
-    stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES), description=(
-        "output stages to tune per DOF (latch, competition)"))
+    stages: StageNames = Field(default_factory=list, description=(
+        "output stages to tune per DOF (the tunable stages of GET /api/limits)"))
     max_intended_increase: MaxIncrease = None
     criterion: Literal["tuning", "cv", "cv-bound"] = Field("cv-bound", description=(
         "what max_intended_increase is held to: the tuning trials' own change (tuning), also "
@@ -285,8 +269,8 @@ class FrontierRequest(Strict):
         default_factory=lambda: [0.5, 1.0, 1.5, 2.0, 3.0, 4.0], min_length=1, max_length=16)
     unintended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
     objective: Objective = DEFAULT_OBJECTIVE
-    stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES))
-    compare_stages: list[Stage] = Field(default_factory=list, max_length=len(STAGES),
+    stages: StageNames = Field(default_factory=list)
+    compare_stages: StageNames = Field(default_factory=list,
                                         description=(
         "a second curve beside the first, its points tuned with these output stages too "
         "(result key stages_points)"))

@@ -219,16 +219,20 @@ def demo(progress: Progress, out_path: str) -> dict[str, Any]:
     return {"summary": summary, **trained}
 
 
-def _stage_arrays(stages: dict[str, Any] | None, n_dofs: int
-                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """(latch, competition) arrays of a stages object (JSON form), None where absent."""
-    from ..decoder.stages import latch_array
+def _stage_arrays(stages: dict[str, Any] | None, n_dofs: int) -> dict[str, np.ndarray]:
+    """The (D,) arrays of a stages object (JSON form, ``{name: [value per DOF]}``), each
+    value checked by its registered stage; a stage absent or null is left out."""
+    from ..decoder import stages as registry
 
-    stages = stages or {}
-    latch = stages.get("latch")
-    competition = stages.get("competition")
-    return (None if latch is None else latch_array(latch, n_dofs),
-            None if competition is None else np.asarray(competition, dtype=float))
+    out = {}
+    for name, values in (stages or {}).items():
+        if values is None:
+            continue
+        stage = registry.get(name)
+        if len(values) != n_dofs:
+            raise ValueError(f"{name}: expected {n_dofs} values, got {len(values)}")
+        out[name] = stage.to_array([stage.parse(v) for v in values])
+    return out
 
 
 def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str,
@@ -267,15 +271,13 @@ def optimize(progress: Progress, session_path: str, decoder_path: str, mode: str
     result, new_t, new_g = tuned.result, tuned.thresholds, tuned.gains
     extra = {} if tuned.inner_split is None else {"inner_split": tuned.inner_split}
     d = len(decoder.dof_names_)
-    old_latch, old_competition = _stage_arrays(current_stages, d)
+    old = _stage_arrays(current_stages, d)
     before = evaluate_decoder(decoder, session, None, np.asarray(thresholds),
-                              np.asarray(gains), traces=False, latch=old_latch,
-                              competition=old_competition)
+                              np.asarray(gains), traces=False, stages=old or None)
     # Stages not tuned stay as they are when the result is applied; score them so.
-    new_latch = tuned.latch if tuned.latch is not None else old_latch
-    new_competition = tuned.competition if tuned.competition is not None else old_competition
+    new = {**old, **(tuned.stage_arrays or {})}
     after = evaluate_decoder(decoder, session, None, new_t, new_g, traces=False,
-                             latch=new_latch, competition=new_competition)
+                             stages=new or None)
     progress(0.98, "scored")
     constraint = result.constraint
     if constraint is not None:
@@ -346,10 +348,10 @@ def evaluate(session_path: str, decoder_path: str, thresholds: list, gains: list
 
     session = cached_session(session_path)
     decoder = cached_decoder(decoder_path)
-    latch, competition = _stage_arrays(stages, len(decoder.dof_names_))
+    arrays = _stage_arrays(stages, len(decoder.dof_names_))
     return evaluate_decoder(decoder, session, None, np.asarray(thresholds), np.asarray(gains),
-                            traces=True, max_points=max_points, latch=latch,
-                            competition=competition, objective=objective,
+                            traces=True, max_points=max_points, stages=arrays or None,
+                            objective=objective,
                             max_intended_increase=max_intended_increase)
 
 

@@ -30,7 +30,6 @@ from .study import add_study_parser
 from .tuning import (
     DEFAULT_OBJECTIVE,
     OBJECTIVES,
-    STAGES,
     add_evaluate_parser,
     add_frontier_parser,
     add_optimize_parser,
@@ -40,7 +39,6 @@ from .users import UsersError, add_users_parser
 __all__ = [
     "DEFAULT_OBJECTIVE",
     "OBJECTIVES",
-    "STAGES",
     "CommandError",
     "UsersError",
     "build_parser",

@@ -10,14 +10,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..decoder import stages as registry
 from ..session import load_session
 from .common import _number, _score_table
 
-# handtune.evaluate.optimize's OBJECTIVES, DEFAULT_OBJECTIVE and STAGES (a test keeps them
-# equal), here so that building the parser (``handtune --help``) imports no numeric module.
+# handtune.evaluate.optimize's OBJECTIVES and DEFAULT_OBJECTIVE (a test keeps them equal),
+# here so that building the parser (``handtune --help``) imports no scipy; the stages come
+# from their registry (numpy only).
 OBJECTIVES = ("pooled", "per-dof")
 DEFAULT_OBJECTIVE = "pooled"
-STAGES = ("latch", "competition")
 # handtune.evaluate's CRITERIA, DEFAULT_CRITERION and NESTED_TUNING, likewise (issue 25).
 CRITERIA = ("tuning", "cv", "cv-bound")
 DEFAULT_CRITERION = "cv-bound"
@@ -26,10 +27,11 @@ NESTED_TUNING = ("inner", "training")
 
 def _stage_names(text: str) -> tuple[str, ...]:
     names = tuple(s.strip() for s in text.split(",") if s.strip())
-    unknown = [n for n in names if n not in STAGES]
+    known = registry.tunable_names()
+    unknown = [n for n in names if n not in known]
     if unknown:
         raise argparse.ArgumentTypeError(f"unknown stage(s) {unknown}; expected names from "
-                                         f"{','.join(STAGES)}")
+                                         f"{','.join(known)}")
     return names
 
 
@@ -59,7 +61,8 @@ def _tuning_options(p: argparse.ArgumentParser, constraint: bool = True) -> None
                         "pairs; per-dof: the mean over DOFs of each DOF's intended and "
                         f"unintended means (default {DEFAULT_OBJECTIVE})")
     p.add_argument("--stages", type=_stage_names, default=(), metavar="S1,S2",
-                   help=f"output stages to tune per DOF: {','.join(STAGES)} (default none)")
+                   help="output stages to tune per DOF: "
+                        f"{','.join(registry.tunable_names())} (default none)")
     if constraint:
         p.add_argument("--max-intended-increase", type=_fraction, default=None, metavar="X",
                        help="search the intended weight for the largest unintended cut whose "
@@ -73,17 +76,16 @@ def _tuning_options(p: argparse.ArgumentParser, constraint: bool = True) -> None
 
 def _parameter_table(dof_names: list[str], thresholds: list, gains: list,
                      stages: dict | None = None) -> list[str]:
-    stages = stages or {}
-    latch, competition = stages.get("latch"), stages.get("competition")
+    shown = [(registry.get(k), v) for k, v in (stages or {}).items() if v is not None]
     head = f"  {'DOF':<12} {'t+':>6} {'t-':>6} {'g+':>6} {'g-':>6}"
-    head += f" {'latch C':>8}" * (latch is not None) + f" {'compete':>8}" * (competition is not None)
+    head += "".join(f" {stage.heading or stage.name:>8}" for stage, _ in shown)
     lines = [head]
     for i, (name, (tp, tn), (gp, gn)) in enumerate(zip(dof_names, thresholds, gains)):
         line = f"  {name:<12} {tp:6.3f} {tn:6.3f} {gp:6.3f} {gn:6.3f}"
-        if latch is not None:
-            line += f" {'off' if latch[i] is None else f'{latch[i]:.3g}':>8}"
-        if competition is not None:
-            line += f" {competition[i]:8.3f}"
+        for stage, values in shown:  # a nullable stage: off or 3 digits; else 3 decimals
+            v = values[i]
+            line += (f" {'off' if v is None else f'{v:.3g}':>8}" if stage.nullable
+                     else f" {v:8.3f}")
         lines.append(line)
     return lines
 
@@ -317,5 +319,5 @@ def add_frontier_parser(commands: Any) -> None:
     _tuning_options(p, constraint=False)
     p.add_argument("--compare-stages", type=_stage_names, default=(), metavar="S1,S2",
                    help="also a second curve, the same weights with these output stages "
-                        f"tuned too ({','.join(STAGES)}): what they buy")
+                        f"tuned too ({','.join(registry.tunable_names())}): what they buy")
     p.set_defaults(func=_cmd_frontier)

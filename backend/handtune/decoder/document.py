@@ -8,32 +8,33 @@ from typing import Any
 
 import numpy as np
 
-from .stages import COMPETITION_MAX, latch_array, latch_list
+from . import stages as registry
 
 MAX_MAGNITUDE = 1e15  # of any stored number: features are uV or Hz, their covariances squared
 MAX_INDEX = 2**62  # trial and channel indices (SQLite's and numpy's integers hold them)
 
 
 def checked_stages(stages: Any, n_dofs: int) -> dict[str, Any] | None:
-    """Tuned stages in their JSON form, checked; None stays None."""
+    """Tuned stages in their JSON form (``{name: [value per DOF]}``, names of the registry's
+    tunable stages), each value checked by its stage; None stays None."""
     if stages is None:
         return None
-    if not isinstance(stages, dict) or not set(stages) <= {"latch", "competition"}:
-        raise ValueError("stages: expected an object with latch and/or competition")
+    tunable = registry.tunable_names()
+    if not isinstance(stages, dict) or not set(stages) <= set(tunable):
+        raise ValueError(f"stages: expected an object with {' and/or '.join(tunable)}")
     out: dict[str, Any] = {}
-    if stages.get("latch") is not None:
-        values = stages["latch"]
-        if not isinstance(values, list) or not all(
-                v is None or finite(v, -np.inf, np.inf) for v in values):
-            raise ValueError("stages: latch: expected a list of numbers or null")
-        out["latch"] = latch_list(latch_array(values, n_dofs))
-    if stages.get("competition") is not None:
-        values = stages["competition"]
-        if not isinstance(values, list) or len(values) != n_dofs or not all(
-                finite(v, 0.0, COMPETITION_MAX) for v in values):
-            raise ValueError(f"stages: competition: expected {n_dofs} numbers in "
-                             f"[0, {COMPETITION_MAX}]")
-        out["competition"] = [float(v) for v in values]
+    for name in tunable:
+        values = stages.get(name)
+        if values is None:
+            continue
+        stage = registry.get(name)
+        if not isinstance(values, list) or len(values) != n_dofs:
+            raise ValueError(f"stages: {name}: expected a list of {n_dofs} values")
+        try:
+            parsed = [stage.parse(v) for v in values]
+        except ValueError as exc:
+            raise ValueError(f"stages: {name}: {exc}") from None
+        out[name] = stage.to_json(stage.to_array(parsed))
     return out
 
 

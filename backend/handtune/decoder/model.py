@@ -181,7 +181,7 @@ class Decoder:
 
     def set_stages(self, stages: dict[str, Any] | None) -> Decoder:
         """Keep tuned output stages with the decoder file (docs/design.md, "Output stages"):
-        ``{"latch": [C or None per DOF], "competition": [c per DOF]}`` (either optional), or
+        ``{name: [value per DOF]}`` of the registry's tunable stages (each optional), or
         None. Stored and checked only; the live loop takes stages from parameter sets."""
         self.stages_ = checked_stages(stages, len(self.dof_names_))
         return self

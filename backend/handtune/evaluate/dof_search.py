@@ -38,6 +38,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..decoder import default_parameters, modify, state_bounds
+from ..decoder import stages as registry
 from ..decoder.threads import one_blas_thread
 from .brent import _search
 from .objective import (
@@ -214,8 +215,7 @@ def optimize_parameters(
     cued = np.asarray(scorer.decoder.cued_, dtype=bool)
     thresholds, gains = default_parameters(cued)
     n_dofs = len(cued)
-    latch = np.full(n_dofs, np.nan) if "latch" in stages else None
-    competition = np.zeros(n_dofs) if "competition" in stages else None
+    arrays = {name: np.full(n_dofs, registry.get(name).fill) for name in stages} or None
     coef = scorer.coefficients(intended_weight, unintended_weight, objective)
     index = scorer.window_index
     report = progress or (lambda fraction, message: None)
@@ -277,25 +277,23 @@ def optimize_parameters(
                 report(done / n_searches, f"{names[d]} gain {'+-'[j]} {gains[d, j]:.3f}")
             if stages:
                 lower, upper = state_bounds(gains[d][None, :])
-                c_d, latch_d, n = _tune_stages(
+                values, n = _tune_stages(
                     scorer, d, stages, recursion.run(lower[0], upper[0]), reference, thresholds,
                     gains, c, xatol)
                 evaluations += n
-                if competition is not None:
-                    competition[d] = c_d
-                if latch is not None:
-                    latch[d] = latch_d
+                for name, value in values.items():
+                    arrays[name][d] = value  # type: ignore[index]
                 done += len(stages)
-                report(done / n_searches, f"{names[d]} stages: competition {c_d:.3f}, latch "
-                                          f"{'off' if np.isnan(latch_d) else f'{latch_d:.3g}'}")
+                report(done / n_searches, f"{names[d]} stages: " + ", ".join(
+                    f"{name} {_stage_text(value)}" for name, value in values.items()))
             reference = scorer.state(gains)  # the real effect of this DOF's gains on all
 
     # The search bounds above use the held-out states of each DOF's turn; a full decode
     # (with the stages) decides, and whatever still falls short is changed as little as needed.
     if mode == "per_dof":  # uniform mode keeps its one threshold and the default gains
-        thresholds, gains, latch, competition, _ = ensure_reachable(
-            scorer, reach, thresholds, gains, latch, competition, gain_bounds)
-    output = scorer.output(thresholds, gains, latch=latch, competition=competition)
+        thresholds, gains, arrays, _ = ensure_reachable(
+            scorer, reach, thresholds, gains, arrays, gain_bounds)
+    output = scorer.output(thresholds, gains, stages=arrays)
     scores = scorer.scores(output)
     names = tuple(scorer.aligned.dof_names)
     reached = reach_report(reach, output, cued, thresholds, gains, names)
@@ -312,12 +310,15 @@ def optimize_parameters(
         intended_weight=float(intended_weight),
         unintended_weight=float(unintended_weight),
         objective_kind=objective,
-        latch=latch,
-        competition=competition,
+        stage_arrays=arrays,
         reach=reached,
         on_bounds=bound_report(thresholds, gains, cued, threshold_bounds, gain_bounds, names,
                                mode, reached),
     )
+
+
+def _stage_text(value: float) -> str:
+    return "off" if np.isnan(value) else f"{value:.3g}"
 
 
 def _capped(bounds: tuple[float, float], high: float) -> tuple[float, float]:

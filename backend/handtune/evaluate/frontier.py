@@ -200,8 +200,8 @@ def frontier(
     Args:
         compare_stages: when given, a second curve beside the first (issue 25, "the stages
             where they pay"): the same weights (those the first curve ended with, refined
-            ones included) tuned with these output stages, so that what latch and
-            competition buy is read point by point at equal weight.
+            ones included) tuned with these output stages, so that what the stages buy
+            is read point by point at equal weight.
 
     Returns:
         ``{"kf": {...}, "mkf": {...}, "points": [point.to_dict(), ...], "timing_s": float}``

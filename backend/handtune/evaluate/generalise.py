@@ -86,7 +86,7 @@ class FoldPredictor:
             r = optimize_parameters(self._fold_scorer(f), intended_weight=intended_weight,
                                     **options)
             self.fold_results[key].append(r)
-            out = scorer.output(r.thresholds, r.gains, latch=r.latch, competition=r.competition)
+            out = scorer.output(r.thresholds, r.gains, stages=r.stage_arrays)
             rows = self.fold == f
             held[rows] = scorer.rmse(out[scorer.window_index])[rows]
         intended = scorer.intended

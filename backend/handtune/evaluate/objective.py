@@ -1,5 +1,6 @@
 """What the threshold and gain optimisation minimises and returns (docs/design.md,
-"Optimisation"): the objective's kinds, the output stages it can tune, their checks and
+"Optimisation"): the objective's kinds, the output stages it can tune (the registry's
+tunable ones, :mod:`handtune.decoder.stages`), their checks and
 :class:`OptimizationResult`.
 
 Objective: w_i · intended RMSE + w_u · unintended RMSE on the scored trials, the pooled means
@@ -20,34 +21,32 @@ RMSE 0 on every trial) dilutes the pooled unintended mean but has no intended te
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
-from ..decoder.stages import latch_list
+from ..decoder import stages as registry
 from .metrics import Scores
 
 OBJECTIVES = ("pooled", "per-dof")
 DEFAULT_OBJECTIVE = "pooled"
-STAGES = ("latch", "competition")  # the output stages the optimiser can tune
 
 Progress = Callable[[float, str], None]
 
 
 
-def stages_json(latch: np.ndarray | None, competition: np.ndarray | None
-                ) -> dict[str, Any] | None:
-    """Tuned stages in their JSON form (``{"latch": [C or None], "competition": [c]}``), None
-    when none was tuned."""
-    if latch is None and competition is None:
+def stage_names() -> tuple[str, ...]:
+    """The output stages the optimiser can tune (the registry's tunable ones)."""
+    return registry.tunable_names()
+
+
+def stages_json(arrays: Mapping[str, np.ndarray] | None) -> dict[str, Any] | None:
+    """Tuned stages in their JSON form (``{name: [value per DOF]}``, null where a nullable
+    stage is off), in registry order; None when none was tuned."""
+    if not arrays:
         return None
-    out: dict[str, Any] = {}
-    if latch is not None:
-        out["latch"] = latch_list(latch)
-    if competition is not None:
-        out["competition"] = [float(c) for c in competition]
-    return out
+    return {s.name: s.to_json(arrays[s.name]) for s in registry.stages() if s.name in arrays}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -70,8 +69,8 @@ class OptimizationResult:
     intended_weight: float
     unintended_weight: float
     objective_kind: str = DEFAULT_OBJECTIVE
-    latch: np.ndarray | None = None  # (D,) C, NaN where off; None: not tuned
-    competition: np.ndarray | None = None  # (D,); None: not tuned
+    # The tuned stages' (D,) arrays by name (a stage not tuned is absent; None: none tuned).
+    stage_arrays: dict[str, np.ndarray] | None = None
     constraint: dict[str, Any] | None = None  # optimize_constrained's report
     # Per cued direction: can the tuned output reach its cue (.reach.reach_report)?
     reach: list[dict[str, Any]] | None = None
@@ -84,9 +83,8 @@ class OptimizationResult:
 
     @property
     def stages(self) -> dict[str, Any] | None:
-        """The tuned stages, JSON-safe (``{"latch": [C or None], "competition": [c]}``), or
-        None when none was tuned."""
-        return stages_json(self.latch, self.competition)
+        """The tuned stages, JSON-safe (:func:`stages_json`), or None when none was tuned."""
+        return stages_json(self.stage_arrays)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -132,9 +130,10 @@ def check_objective(objective: str) -> str:
 
 
 def check_stages(stages: Any) -> tuple[str, ...]:
-    """The stage names to tune, in :data:`STAGES` order; ValueError for an unknown one."""
+    """The stage names to tune, in registry order; ValueError for an unknown one."""
     names = tuple(stages or ())
-    unknown = [s for s in names if s not in STAGES]
+    known = stage_names()
+    unknown = [s for s in names if s not in known]
     if unknown:
-        raise ValueError(f"stages: expected names from {STAGES}, got {unknown}")
-    return tuple(s for s in STAGES if s in names)
+        raise ValueError(f"stages: expected names from {known}, got {unknown}")
+    return tuple(s for s in known if s in names)

@@ -7,7 +7,7 @@ optimiser in one place. The parts, one concept a module:
 * :mod:`.brent`: the bounded Brent search (plus endpoints and start) every parameter is found by;
 * :mod:`.dof_search`: :func:`optimize_parameters`, the per-DOF (the paper's sequence, or
   ``joint``) and uniform searches of thresholds and gains on a scorer's cached decode;
-* :mod:`.stage_tuning`: the optional output stages (competition, latch) of each DOF;
+* :mod:`.stage_tuning`: the optional output stages of each DOF (the registry's tunable ones);
 * :mod:`.constrained`: :func:`optimize_constrained`, the largest unintended cut whose intended
   RMSE stays within (1 + X) × the KF's, by a search over the intended weight.
 """
@@ -52,7 +52,7 @@ from .metrics import HOLD_WINDOW
 from .objective import (
     DEFAULT_OBJECTIVE,
     OBJECTIVES,
-    STAGES,
+    stage_names,
     OptimizationResult,
     Progress,
     check_objective,
@@ -60,18 +60,10 @@ from .objective import (
     objective_value,
 )
 from .scoring import TrialScorer
-from .stage_tuning import (
-    COMPETITION_BOUNDS,
-    LATCH_LOG_BOUNDS,
-    LATCH_XATOL,
-    _CompetitionTerm,  # noqa: F401
-    _LatchTerm,  # noqa: F401
-    _tune_stages,  # noqa: F401
-)
+from .stage_tuning import _tune_stages  # noqa: F401
 
 # Also importable from here, their former address: the underscored helpers imported above.
 __all__ = [
-    "COMPETITION_BOUNDS",
     "CONSTRAINT_BISECTIONS",
     "CONSTRAINT_WEIGHTS",
     "CRITERIA",
@@ -79,11 +71,8 @@ __all__ = [
     "DEFAULT_OBJECTIVE",
     "FALLBACKS",
     "GAIN_BOUNDS",
-    "LATCH_LOG_BOUNDS",
-    "LATCH_XATOL",
     "MODES",
     "OBJECTIVES",
-    "STAGES",
     "THRESHOLD_BOUNDS",
     "XATOL",
     "OptimizationResult",
@@ -94,6 +83,7 @@ __all__ = [
     "optimize_constrained",
     "optimize_decoder",
     "optimize_parameters",
+    "stage_names",
 ]
 
 

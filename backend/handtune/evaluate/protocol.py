@@ -13,12 +13,13 @@ directions no training trial cues disabled, g = 0); OKF = the optimised paramete
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from ..decoder import Decoder, default_parameters
-from ..decoder.stages import latch_list
+from ..decoder import stages as registry
 from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, trial_rmse
@@ -67,8 +68,7 @@ def evaluate_decoder(
     window: float = HOLD_WINDOW,
     traces: bool = True,
     max_points: int = 1000,
-    latch: np.ndarray | None = None,
-    competition: np.ndarray | None = None,
+    stages: Mapping[str, np.ndarray] | None = None,
     objective: str | None = None,
     intended_weight: float = 1.0,
     unintended_weight: float = 1.0,
@@ -79,7 +79,7 @@ def evaluate_decoder(
 
     Args:
         thresholds, gains: (D, 2) parameters to score as ``"current"``; None: the decoder's.
-        latch, competition: (D,) output stages of ``"current"`` (None: off).
+        stages: the output stages of ``"current"``, name -> (D,) array (absent: off).
         objective: with it, ``"objective"`` reports each filter's objective of that kind
             (``{"kind", "intended_weight", "unintended_weight", "kf", "mkf", "current"}``).
         max_intended_increase: with it, ``"constraint"`` says whether ``current``'s intended
@@ -97,7 +97,8 @@ def evaluate_decoder(
     kf = scorer.kf_output()
     default_t, default_g = default_parameters(decoder.cued_)
     mkf = scorer.output(default_t, default_g)
-    current = scorer.output(thresholds, gains, latch=latch, competition=competition)
+    stages = {k: v for k, v in (stages or {}).items() if v is not None}
+    current = scorer.output(thresholds, gains, stages=stages)
     kinematics = scorer.aligned.kinematics
 
     def metrics(output: np.ndarray) -> dict[str, Any]:
@@ -114,10 +115,10 @@ def evaluate_decoder(
         "mkf": metrics(mkf),
         "current": {**metrics(current), "thresholds": thresholds.tolist(), "gains": gains.tolist()},
     }
-    if latch is not None or competition is not None:
+    if stages:  # every tunable stage's key, null where not given
         result["current"]["stages"] = {
-            "latch": latch_list(latch),
-            "competition": None if competition is None else np.asarray(competition).tolist()}
+            s.name: s.to_json(stages[s.name]) if s.name in stages else None
+            for s in registry.stages() if s.tuning is not None}
     if objective is not None or max_intended_increase is not None:
         scores = {k: scorer.scores(v) for k, v in (("kf", kf), ("mkf", mkf),
                                                     ("current", current))}
@@ -194,7 +195,7 @@ def evaluate_session(
         pair) and ``hold_s``; ``mkf`` and ``okf`` also ``thresholds`` and ``gains`` (per DOF
         [pos, neg]); ``okf`` also ``objective`` (its value, of kind ``objective_kind``),
         ``per_dof``, ``intended_weight`` (the one used: with ``max_intended_increase``, the
-        one the search chose), ``stages`` (None, or the tuned ``latch`` and ``competition``)
+        one the search chose), ``stages`` (None, or the tuned stages' values per DOF)
         and ``constraint`` (None, or ``{"max_intended_increase", "met", "intended_change",
         "predicted", ...}`` judged on the tuning trials, ``predicted`` the cross-validated
         intended change with its interval, with ``met_on_scored`` and
@@ -231,8 +232,7 @@ def evaluate_session(
         extra["inner_split"] = tuned.inner_split
     optimize_s = time.perf_counter() - started
     default_t, default_g = default_parameters(decoder.cued_)
-    okf = scorer.scores(scorer.output(thresholds, gains, latch=tuned.latch,
-                                      competition=tuned.competition))
+    okf = scorer.scores(scorer.output(thresholds, gains, stages=tuned.stage_arrays))
     kf = scorer.scores(scorer.kf_output())
     constraint = None
     if result.constraint is not None:

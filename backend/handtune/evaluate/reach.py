@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..decoder import stages as registry
 from .metrics import HOLD_WINDOW
 from .scoring import TrialScorer
 
@@ -26,8 +27,6 @@ TASK_TARGET = 0.5  # the hand-matching task's default target (handtune.live.task
 REACH_GAIN_MAX = 10.0
 _SIGNS = (1.0, -1.0)  # columns [positive, negative]
 _TOL = 1e-6  # reaching within this of the required output counts (rounding of the decode)
-COMPETITION_FLOOR = 0.02  # a competition halved below this for reach is switched off
-LATCH_CEILING = 1e4  # a latch C widened past this (the optimiser's largest) is switched off
 
 
 class ReachWindows:
@@ -173,41 +172,36 @@ def bound_report(thresholds: np.ndarray, gains: np.ndarray, cued: np.ndarray,
 
 def ensure_reachable(
     scorer: TrialScorer, windows: ReachWindows, thresholds: np.ndarray, gains: np.ndarray,
-    latch: np.ndarray | None, competition: np.ndarray | None,
+    stages: dict[str, np.ndarray] | None,
     gain_bounds: tuple[float, float], *, rounds: int = 14,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray] | None, np.ndarray]:
     """Change a proposal as little as needed for every cued direction to reach its
-    ``windows.required`` on a full decode: a DOF's output stages yield first, round by
-    round until it reaches (its latch's C × 10, off past :data:`LATCH_CEILING`; then its
-    competition halved, off below :data:`COMPETITION_FLOOR`), then its
-    threshold drops to :func:`threshold_limit`, then (at threshold 0) its gain rises to
-    :func:`gain_limit`, from ``gain_bounds``' low end up to :data:`REACH_GAIN_MAX` (past the
-    search interval if need be: a movement must stay possible). Returns the new (thresholds, gains, latch,
-    competition) and the (D, 2) peak outputs of the last decode."""
+    ``windows.required`` on a full decode: a DOF's tuned output ``stages`` (name -> (D,))
+    yield first, round by round until it reaches, one step of one stage a round (each
+    stage's ``back_off``; the one acting last on the output first), then its threshold drops
+    to :func:`threshold_limit`, then (at threshold 0) its gain rises to :func:`gain_limit`,
+    from ``gain_bounds``' low end up to :data:`REACH_GAIN_MAX` (past the search interval if
+    need be: a movement must stay possible). Returns the new (thresholds, gains, stages)
+    and the (D, 2) peak outputs of the last decode."""
     thresholds, gains = thresholds.copy(), gains.copy()
-    latch = None if latch is None else latch.copy()
-    competition = None if competition is None else competition.copy()
+    stages = None if stages is None else {k: np.array(v, dtype=float) for k, v in stages.items()}
+    # Yielding order: the stage nearest the output first (it holds back what the rest pass).
+    yielding = sorted((registry.get(name) for name in stages or ()),
+                      key=lambda s: -registry.WHERE.index(s.where))
     cued = (gains > 0) & ~np.isnan(windows.amplitude)
-    peaks = windows.reached(scorer.output(thresholds, gains, latch=latch,
-                                          competition=competition))
+    peaks = windows.reached(scorer.output(thresholds, gains, stages=stages))
     for _ in range(rounds):
         short = cued & (peaks < windows.required - _TOL)
         if not short.any():
             break
         state = scorer.state(gains)
         for d, j in zip(*np.nonzero(short)):
-            staged = ((latch is not None and not np.isnan(latch[d]))
-                      or (competition is not None and competition[d] > 0))
-            if staged:  # the stages alone may hold the output back: they yield step by
-                # step (keeping what they cut), the latch first (C x 10: larger steps pass
-                # at once; off past LATCH_CEILING), then competition (halved; off below
-                # COMPETITION_FLOOR)
-                if latch is not None and not np.isnan(latch[d]):
-                    wider = 10.0 * float(latch[d])
-                    latch[d] = wider if wider <= LATCH_CEILING else np.nan
-                elif competition is not None:
-                    half = 0.5 * float(competition[d])
-                    competition[d] = half if half >= COMPETITION_FLOOR else 0.0
+            on = [s for s in yielding if s.is_on(stages[s.name][d:d + 1])[0]]  # type: ignore[index]
+            if on:  # the stages alone may hold the output back: they yield step by step
+                # (keeping what they cut), the first on of yielding order one step a round
+                stage = on[0]
+                assert stage.tuning is not None and stages is not None
+                stages[stage.name][d] = stage.tuning.back_off(float(stages[stage.name][d]))
                 continue
             required = float(windows.required[d, j])
             peak = windows.peak(state[:, d], d, j)
@@ -219,6 +213,5 @@ def ensure_reachable(
                 need = gain_limit(peak, 0.0, required) * 1.001
                 gains[d, j] = float(np.clip(max(need, gains[d, j]), gain_bounds[0],
                                             max(gain_bounds[1], REACH_GAIN_MAX)))
-        peaks = windows.reached(scorer.output(thresholds, gains, latch=latch,
-                                              competition=competition))
-    return thresholds, gains, latch, competition, peaks
+        peaks = windows.reached(scorer.output(thresholds, gains, stages=stages))
+    return thresholds, gains, stages, peaks

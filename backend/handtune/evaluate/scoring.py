@@ -9,11 +9,13 @@ only; a gain moves a state bound (docs/design.md, "Output modification"), which
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from scipy.signal import lfilter
 
 from ..decoder import Decoder, modify, state_bounds
-from ..decoder.stages import latch_filter, modify_competing
+from ..decoder import stages as registry
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, score_output, window_rmse
 
@@ -187,15 +189,16 @@ class TrialScorer:
         return np.where(self.intended, c_i, c_u)
 
     def output(self, thresholds: np.ndarray, gains: np.ndarray, *,
-               latch: np.ndarray | None = None,
-               competition: np.ndarray | None = None) -> np.ndarray:
+               stages: Mapping[str, np.ndarray] | None = None,
+               **arrays: np.ndarray | None) -> np.ndarray:
         """(T, D) modified output, decoded with the bounds of ``gains``; with the optional
-        stages (docs/design.md, "Output stages"): DOF ``competition`` (D,) and the latching
-        filter's ``latch`` (D,) C, NaN where off."""
+        output stages (docs/design.md, "Output stages"): ``stages`` (or keywords), a
+        registered stage's name -> its (D,) array (None or absent: off)."""
         state = self.state(gains)
-        if latch is None and competition is None:
+        given = {k: v for k, v in {**(stages or {}), **arrays}.items() if v is not None}
+        if not given:
             return modify(state, thresholds, gains)
-        return latch_filter(modify_competing(state, thresholds, gains, competition), latch)
+        return registry.staged_output(state, thresholds, gains, given)
 
     def kf_output(self) -> np.ndarray:
         """(T, D) plain Kalman filter output: state bounded to [-1, 1], unmodified."""

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder, default_parameters
+from ..decoder import stages as registry
 from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .generalise import FoldPredictor
@@ -41,8 +42,8 @@ class TunedParameters:
     gains: np.ndarray
     result: OptimizationResult
     inner_split: dict[str, list[int]] | None = None
-    latch: np.ndarray | None = None  # (D,) tuned latching-filter C, NaN off; None: not tuned
-    competition: np.ndarray | None = None  # (D,) tuned competition; None: not tuned
+    # The tuned stages' (D,) arrays by name (absent: not tuned; None: none tuned).
+    stage_arrays: dict[str, np.ndarray] | None = None
     reach: list[dict[str, Any]] | None = None  # per cued direction (.reach.reach_report)
     on_bounds: list[dict[str, Any]] | None = None  # parameters on a search bound
     # The cross-validated intended (and unintended) change on new trials (.generalise), with
@@ -58,7 +59,7 @@ class TunedParameters:
     @property
     def stages(self) -> dict[str, Any] | None:
         """JSON form of the tuned stages (None: none tuned)."""
-        return stages_json(self.latch, self.competition)
+        return stages_json(self.stage_arrays)
 
 
 @one_blas_thread
@@ -96,8 +97,8 @@ def tune_parameters(
         result = optimize_decoder(decoder, session, trials, window=window, progress=progress,
                                   **options)
         scorer = TrialScorer(decoder, session, trials, window=window)
-        return TunedParameters(result.thresholds, result.gains, result, latch=result.latch,
-                               competition=result.competition, reach=result.reach,
+        return TunedParameters(result.thresholds, result.gains, result,
+                               stage_arrays=result.stage_arrays, reach=result.reach,
                                on_bounds=result.on_bounds,
                                predicted=_predicted(result, scorer, predict, options),
                                tuning_trials=scorer.trials.tolist())
@@ -115,28 +116,26 @@ def tune_parameters(
     thresholds, gains = _transfer(result, inner, decoder)
     split = {"train": inner_train.tolist(), "test": inner_test.tolist()}
     tuned = (inner.cued_ & decoder.cued_).any(axis=1)  # a DOF whose tuned values carry over
-    latch = competition = None
-    if result.latch is not None:
-        latch = np.where(tuned, result.latch, np.nan)
-    if result.competition is not None:
-        competition = np.where(tuned, result.competition, 0.0)
+    arrays = None if result.stage_arrays is None else {  # off where nothing carries over
+        name: np.where(tuned, values, registry.get(name).fill)
+        for name, values in result.stage_arrays.items()}
     # The refitted decoder's states differ: the carried parameters must still reach every
     # cued direction on its own training trials (all the tuning has seen).
     own = TrialScorer(decoder, session, decoder.train_trials_, window=window)
     windows = ReachWindows(own, window=window)
     bounds = (options.get("threshold_bounds", THRESHOLD_BOUNDS),
               options.get("gain_bounds", GAIN_BOUNDS))
-    thresholds, gains, latch, competition, _ = ensure_reachable(
-        own, windows, thresholds, gains, latch, competition, bounds[1])
-    output = own.output(thresholds, gains, latch=latch, competition=competition)
+    thresholds, gains, arrays, _ = ensure_reachable(
+        own, windows, thresholds, gains, arrays, bounds[1])
+    output = own.output(thresholds, gains, stages=arrays)
     names = tuple(session.dof_names)
     reach = reach_report(windows, output, decoder.cued_, thresholds, gains, names)
     on_bounds = bound_report(thresholds, gains, decoder.cued_, *bounds, names,
                              options.get("mode", "per_dof"), reach)
     predicted = _predicted(result, TrialScorer(inner, session, inner_test, window=window),
                            predict, options)
-    return TunedParameters(thresholds, gains, result, split, latch=latch,
-                           competition=competition, reach=reach, on_bounds=on_bounds,
+    return TunedParameters(thresholds, gains, result, split, stage_arrays=arrays,
+                           reach=reach, on_bounds=on_bounds,
                            predicted=predicted, tuning_trials=inner_test.tolist())
 
 

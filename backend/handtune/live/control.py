@@ -14,12 +14,14 @@ of the other sign takes the command there.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
 from ..decoder import effective_gains, state_bounds
-from ..decoder.stages import COMPETITION_MAX, LATCH_MAX
-from ..params import DEFAULT_LEAK, LATCHING, LEAK_MAX, LEAKY, MODES, POSITION, VELOCITY, ParamSet
+from ..decoder import stages as registry
+from ..params import DEFAULT_LEAK, LATCHING, LEAKY, MODES, POSITION, VELOCITY, ParamSet
 
 __all__ = ["LATCHING", "LEAKY", "MODES", "POSITION", "VELOCITY", "LiveParams", "control_step",
            "latching_step"]
@@ -86,11 +88,9 @@ class LiveParams:
         top_speed: full ranges per second for velocity DOFs at output 1.
         version: an opaque label of where the snapshot came from (a parameter version id).
         leaky, latching: (D,) bool, True where the DOF is in that mode (None: none).
-        leak: (D,) leak rates of leaky DOFs, 1/s (None: the default).
-        latch: (D,) latching-filter constants C, NaN where off (None: all off).
-        competition: (D,) DOF competition c (None: all 0).
-        lock: (D,) lock positions, NaN where not locked (None: none).
-        link: (D,) index of the DOF whose command each follows, -1 where none (None: none).
+        stages: every registered stage's (D,) array by name (a name absent: off; the array
+            forms of :meth:`~handtune.decoder.stages.Stage.to_array`), read-only; a stage's
+            array is also ``params.<name>`` (``params.leak``: the leaky DOFs' rates).
 
     ``staged`` tells whether any output stage or leaky / latching mode is on; without, a
     tick is exactly ``modify`` then ``control_step`` as before stages existed.
@@ -103,11 +103,15 @@ class LiveParams:
     version: str | int | None = None
     leaky: np.ndarray | None = None
     latching: np.ndarray | None = None
-    leak: np.ndarray | None = None
-    latch: np.ndarray | None = None
-    competition: np.ndarray | None = None
-    lock: np.ndarray | None = None
-    link: np.ndarray | None = None
+    stages: Mapping[str, np.ndarray] | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name == "stages":  # not set yet (copy, unpickling)
+            raise AttributeError(name)
+        stages = self.__dict__.get("stages") or {}
+        if name in stages:
+            return stages[name]
+        raise AttributeError(name)
 
     def __post_init__(self) -> None:
         thresholds = np.array(self.thresholds, dtype=np.float64)
@@ -126,49 +130,41 @@ class LiveParams:
         top_speed = float(self.top_speed)
         if not np.isfinite(top_speed) or top_speed <= 0:
             raise ValueError(f"top_speed: expected a positive number, got {self.top_speed}")
-        stages = self._stages(d, velocity)
+        modes = {name: self._array(name, getattr(self, name), d, False, bool)
+                 for name in ("leaky", "latching")}
+        if np.any((velocity.astype(int) + modes["leaky"] + modes["latching"]) > 1):
+            raise ValueError("modes: a DOF has one mode (velocity, leaky or latching)")
+        stages = self._stages(d)
         for name, value in (("thresholds", thresholds), ("gains", gains), ("velocity", velocity),
-                            *stages.items()):
+                            *modes.items()):
             value.flags.writeable = False
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "stages", stages)  # plain: pickled to the live process
         object.__setattr__(self, "top_speed", top_speed)
         object.__setattr__(self, "staged", bool(
-            stages["leaky"].any() or stages["latching"].any()
-            or np.isfinite(stages["latch"]).any() or (stages["competition"] > 0).any()
-            or np.isfinite(stages["lock"]).any() or (stages["link"] >= 0).any()))
+            modes["leaky"].any() or modes["latching"].any()
+            or any(s.is_on(stages[s.name]).any() for s in registry.stages()
+                   if s.where != "mode")))
 
-    def _stages(self, d: int, velocity: np.ndarray) -> dict[str, np.ndarray]:
-        def array(name: str, fill: float, dtype: type = np.float64) -> np.ndarray:
-            value = getattr(self, name)
-            out = np.full(d, fill, dtype=dtype) if value is None else np.array(value, dtype=dtype)
-            if out.shape != (d,):
-                raise ValueError(f"{name}: expected shape ({d},), got {out.shape}")
-            return out
+    @staticmethod
+    def _array(name: str, value: Any, d: int, fill: float, dtype: type) -> np.ndarray:
+        out = np.full(d, fill, dtype=dtype) if value is None else np.array(value, dtype=dtype)
+        if out.shape != (d,):
+            raise ValueError(f"{name}: expected shape ({d},), got {out.shape}")
+        return out
 
-        out = {
-            "leaky": array("leaky", False, bool), "latching": array("latching", False, bool),
-            "leak": array("leak", DEFAULT_LEAK), "latch": array("latch", np.nan),
-            "competition": array("competition", 0.0), "lock": array("lock", np.nan),
-            "link": array("link", -1, np.int64),
-        }
-        if np.any((velocity.astype(int) + out["leaky"] + out["latching"]) > 1):
-            raise ValueError("modes: a DOF has one mode (velocity, leaky or latching)")
-        if not np.all(np.isfinite(out["leak"]) & (out["leak"] >= 0) & (out["leak"] <= LEAK_MAX)):
-            raise ValueError(f"leak: must be in [0, {LEAK_MAX}]")
-        latch = out["latch"][~np.isnan(out["latch"])]
-        if np.any(~np.isfinite(latch) | (latch <= 0) | (latch > LATCH_MAX)):
-            raise ValueError(f"latch: must be NaN (off) or in (0, {LATCH_MAX:g}]")
-        c = out["competition"]
-        if not np.all(np.isfinite(c) & (c >= 0) & (c <= COMPETITION_MAX)):
-            raise ValueError(f"competition: must be in [0, {COMPETITION_MAX}]")
-        lock = out["lock"][~np.isnan(out["lock"])]
-        if np.any(np.abs(lock) > 1):
-            raise ValueError("lock: must be NaN (not locked) or in [-1, 1]")
-        link = out["link"]
-        linked = link >= 0
-        if np.any(link >= d) or np.any(link < -1) or np.any(link[linked] == np.flatnonzero(linked)) \
-                or np.any(link[link[linked]] >= 0):
-            raise ValueError("link: each a DOF index (not itself, not a linked DOF) or -1")
+    def _stages(self, d: int) -> dict[str, np.ndarray]:
+        """Every registered stage's (D,) array, checked against its limits (off if absent)."""
+        given = dict(self.stages or {})
+        unknown = sorted(set(given) - set(registry.names()))
+        if unknown:
+            raise ValueError(f"stages: unknown stage {unknown[0]!r}")
+        out = {}
+        for stage in registry.stages():
+            array = self._array(stage.name, given.get(stage.name), d, stage.fill, stage.dtype)
+            stage.check_array(array)
+            array.flags.writeable = False
+            out[stage.name] = array
         return out
 
     @property
@@ -204,7 +200,7 @@ class LiveParams:
         leaky = np.array([m == LEAKY for m in modes], dtype=bool)
         latching = np.array([m == LATCHING for m in modes], dtype=bool)
         return cls(thresholds, gains, velocity, top_speed=top_speed, version=version,
-                   leaky=leaky, latching=latching, **dict(stages or {}))
+                   leaky=leaky, latching=latching, stages=stages)
 
     @classmethod
     def from_params(cls, params: ParamSet, *, top_speed: float = DEFAULT_TOP_SPEED) -> LiveParams:

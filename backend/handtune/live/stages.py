@@ -1,10 +1,11 @@
 """One tick of the output stages, between the decoder's step and the safety rules
-(docs/design.md, "Output stages" and "Control"): DOF competition, ``modify``, the latching
-filter, control (position, velocity, leaky, latching), then DOF lock and link.
+(docs/design.md, "Output stages" and "Control"): the registry's ``"thresholds"`` stages,
+``modify``, its ``"output"`` stages, control (position, velocity, leaky, latching), then its
+``"command"`` stages (:mod:`handtune.decoder.stages`).
 
-The only state is the latching filter's output (:class:`~handtune.decoder.stages.LatchState`),
-owned by the loop thread. A snapshot without stages (``LiveParams.staged`` false) runs exactly
-``modify`` and ``control_step``, as the loop did before stages existed.
+The only state is that of the stages with a per-tick object (their ``ticker``), owned by the
+loop thread. A snapshot without stages (``LiveParams.staged`` false) runs exactly ``modify``
+and ``control_step``, as the loop did before stages existed.
 """
 
 from __future__ import annotations
@@ -12,13 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..decoder import modify
-from ..decoder.stages import (
-    LatchState,
-    active_dofs,
-    competing_thresholds,
-    competition_level,
-    lock_and_link,
-)
+from ..decoder import stages as registry
 from .control import LiveParams, control_step
 
 
@@ -26,10 +21,22 @@ class OutputStages:
     """The loop's output stages for ``n_dofs`` DOFs."""
 
     def __init__(self, n_dofs: int):
-        self.latch = LatchState(n_dofs)
+        self.n_dofs = n_dofs
+        self._tickers: dict[str, registry.Ticker] = {}
+        for stage in registry.stages():
+            self._ticker(stage)
+
+    def _ticker(self, stage: registry.Stage) -> registry.Ticker | None:
+        """The stage's per-tick object (made on first use: a stage registered later)."""
+        if stage.ticker is None:
+            return None
+        if stage.name not in self._tickers:
+            self._tickers[stage.name] = stage.ticker(self.n_dofs)
+        return self._tickers[stage.name]
 
     def reset(self) -> None:
-        self.latch.reset()
+        for ticker in self._tickers.values():
+            ticker.reset()
 
     def step(self, state: np.ndarray, command: np.ndarray, params: LiveParams,
              dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -37,14 +44,25 @@ class OutputStages:
         previous ``command`` (D,)."""
         if not params.staged:
             output = modify(state, params.thresholds, params.gains)
-            self.latch.follow(output)
+            for stage in registry.stages("output"):
+                ticker = self._ticker(stage)
+                if ticker is not None:  # switched on later, it starts from here
+                    ticker.follow(output)
             return output, control_step(command, output, params.velocity, params.top_speed, dt)
+        arrays = params.stages or {}
         thresholds = params.thresholds
-        if np.any(params.competition > 0.0):
-            level = competition_level(state, active_dofs(params.gains))
-            thresholds = competing_thresholds(thresholds, level, params.competition)
+        for stage in registry.stages("thresholds"):
+            values = arrays[stage.name]
+            if stage.is_on(values).any():
+                thresholds = stage.batch(state, thresholds, params.gains, values)  # type: ignore[misc]
         output = modify(state, thresholds, params.gains)
-        output = self.latch.step(output, params.latch)
+        for stage in registry.stages("output"):
+            values = arrays[stage.name]
+            ticker = self._ticker(stage)
+            if ticker is not None:  # every tick: off, it follows the output
+                output = ticker.step(output, values)
+            elif stage.is_on(values).any():
+                output = stage.batch(output, values)  # type: ignore[misc]
         wanted = control_step(command, output, params.velocity, params.top_speed, dt,
                               leaky=params.leaky, latching=params.latching, leak=params.leak)
-        return output, lock_and_link(wanted, params.lock, params.link)
+        return output, registry.staged_command(wanted, arrays)

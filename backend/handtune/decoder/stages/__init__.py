@@ -1,0 +1,43 @@
+"""Optional output stages around the modification (docs/design.md, "Output stages"): the
+registry (:mod:`.registry`) and one module per stage, registered here in their JSON order.
+Each stage's module holds its formula, batch and per-tick forms and how it is tuned; every
+consumer reads the registry, so adding a stage is one module imported below.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .registry import (
+    WHERE,
+    DofContext,
+    OutputTerm,
+    Stage,
+    Term,
+    Ticker,
+    Tuning,
+    active_dofs,
+    get,
+    modify_varying,
+    names,
+    off_arrays,
+    register,
+    staged_command,
+    staged_output,
+    staged_thresholds,
+    stages,
+    tunable,
+    tunable_names,
+    unregister,
+)
+
+# The built-in stages, in the order of their JSON keys (a DOF's object, the stages object).
+BUILTIN = ("latch", "competition", "leak", "lock", "link")
+for _name in BUILTIN:
+    importlib.import_module(f"{__name__}.{_name}")
+
+__all__ = [
+    "BUILTIN", "WHERE", "DofContext", "OutputTerm", "Stage", "Term", "Ticker", "Tuning", "active_dofs", "get",
+    "modify_varying", "names", "off_arrays", "register", "staged_command", "staged_output",
+    "staged_thresholds", "stages", "tunable", "tunable_names", "unregister",
+]

@@ -1,0 +1,363 @@
+"""The output-stage registry (docs/design.md, "Output stages"): one :class:`Stage` per stage,
+in the order their JSON keys appear, which every consumer reads — the parameter model, the
+API's schemas and ``GET /api/limits``, the CLI's stage flags, the page, the live tick, the
+offline scorer and the optimiser. Adding a stage is one module that calls :func:`register`.
+
+A stage acts at one place of the chain (:data:`WHERE`): on the thresholds before ``modify``
+(``"thresholds"``), on the modified output (``"output"``), on the command after control
+(``"command"``), or it is a parameter a control mode reads (``"mode"``: acts nowhere itself).
+Stages of one place run in registry order. Numpy only: the home runtime imports this.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..modify import modify
+
+WHERE = ("thresholds", "output", "command", "mode")  # chain order
+
+
+class Term(Protocol):
+    """One DOF's objective term as a function of a stage's search variable."""
+
+    def __call__(self, v: float) -> float: ...
+
+
+class Ticker(Protocol):
+    """A stage's per-tick form in the live loop (owned by the loop thread)."""
+
+    def reset(self) -> None: ...
+
+    def follow(self, value: np.ndarray) -> None: ...
+
+    def step(self, value: np.ndarray, values: np.ndarray, **context: Any) -> np.ndarray: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class Tuning:
+    """How the optimiser tunes a stage per DOF, after the DOF's gains: a bounded Brent search
+    of ``term(context)`` over ``bounds`` from ``start``; ``value`` maps the search variable to
+    the stage's value. A term with an ``off()`` method keeps the stage off unless the found
+    value beats it. ``back_off`` is one step of yielding for reach (evaluate/reach.py): the
+    next, weaker value, the stage's off value when done."""
+
+    bounds: tuple[float, float]
+    start: float
+    term: Callable[[DofContext], Term | None]
+    back_off: Callable[[float], float]
+    value: Callable[[float], float] = float
+    xatol: float | None = None  # None: the optimiser's own
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """One output stage (or a mode's parameter): its JSON key, page label, place in the
+    chain, per-DOF parameter with its limits and off value, and its forms.
+
+    ``default`` is the JSON value when absent (the off value, except a mode parameter's);
+    ``nullable``: JSON null is allowed and means off (NaN in arrays). ``kind`` ``"dof"``: the
+    value names another DOF (an index in arrays, -1 off). ``batch`` works on (T, D) arrays
+    and (D,) ticks alike: for ``"thresholds"`` ``batch(x, thresholds, gains, values)`` gives
+    the thresholds (..., D, 2); for ``"output"`` / ``"command"`` ``batch(y, values)`` the new
+    stream. ``ticker(n_dofs)`` makes the stage's per-tick object when it keeps state (None:
+    ``batch`` per tick). ``check_set(values, names)``: (index, message) of a DOF whose value
+    is wrong given the others, or None."""
+
+    name: str
+    label: str
+    where: str
+    description: str
+    default: float | str | None = None
+    minimum: float | None = None
+    maximum: float | None = None
+    min_exclusive: bool = False
+    max_exclusive: bool = False
+    nullable: bool = False
+    kind: str = "number"
+    heading: str = ""  # a table column's short heading (CLI, page)
+    batch: Callable[..., np.ndarray] | None = None
+    ticker: Callable[[int], Ticker] | None = None
+    tuning: Tuning | None = None
+    check_set: Callable[[Sequence[Any], Sequence[str]], tuple[int, str] | None] | None = None
+    validate: Callable[[np.ndarray], None] | None = None  # a (D,) array's own check
+
+    def __post_init__(self) -> None:
+        if self.where not in WHERE:
+            raise ValueError(f"stage {self.name}: where must be one of {WHERE}")
+
+    # -- values -----------------------------------------------------------------------------
+    @property
+    def fill(self) -> float:
+        """The array value of a DOF left at the default (off)."""
+        if self.kind == "dof":
+            return -1
+        return math.nan if self.default is None else float(self.default)
+
+    @property
+    def dtype(self) -> type:
+        return np.int64 if self.kind == "dof" else np.float64
+
+    def parse(self, value: Any) -> Any:
+        """One DOF's JSON value checked (ValueError naming what is wrong)."""
+        if value is None:
+            if self.nullable:
+                return None
+            raise ValueError("expected a number, got NoneType")
+        if self.kind == "dof":
+            if not isinstance(value, str):
+                raise ValueError("expected a DOF name or null")
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                               np.floating)):
+            raise ValueError(f"expected a number{' or null' if self.nullable else ''}, got "
+                             f"{type(value).__name__}")
+        try:
+            value = float(value)
+        except OverflowError:  # a huge JSON integer
+            raise ValueError("must be finite, got a huge number") from None
+        if not math.isfinite(value):
+            raise ValueError(f"must be finite, got {value}")
+        low, high = self.minimum, self.maximum
+        if low is not None and (value < low or (value == low and self.min_exclusive)):
+            off = " (null switches it off)" if self.nullable else ""
+            raise ValueError(f"must be {'>' if self.min_exclusive else '>='} {low:g}{off}, "
+                             f"got {value}")
+        if high is not None and (value > high or (value == high and self.max_exclusive)):
+            raise ValueError(f"must be {'<' if self.max_exclusive else '<='} {high:g}, "
+                             f"got {value}")
+        return value
+
+    def to_array(self, values: Sequence[Any], names: Sequence[str] = ()) -> np.ndarray:
+        """(D,) array of JSON values (None: the fill; a DOF name: its index)."""
+        if self.kind == "dof":
+            return np.array([-1 if v is None else list(names).index(v) for v in values],
+                            dtype=np.int64)
+        return np.array([self.fill if v is None else float(v) for v in values],
+                        dtype=np.float64)
+
+    def to_json(self, array: np.ndarray, names: Sequence[str] = ()) -> list[Any]:
+        """The JSON values of a (D,) array (NaN: null; an index: the DOF's name)."""
+        if self.kind == "dof":
+            return [None if i < 0 else names[int(i)] for i in np.asarray(array)]
+        return [None if not math.isfinite(v) else float(v)
+                for v in np.asarray(array, dtype=np.float64).tolist()]
+
+    def is_on(self, array: np.ndarray) -> np.ndarray:
+        """(D,) bool: where the stage does something."""
+        array = np.asarray(array)
+        if self.kind != "dof" and self.default is None:
+            return ~np.isnan(array)
+        return array != self.fill
+
+    def check_array(self, array: np.ndarray) -> None:
+        """ValueError unless every value of a (D,) array is the fill or within the limits."""
+        if self.validate is not None:
+            self.validate(array)
+            return
+        if self.kind == "dof":
+            return
+        values = np.asarray(array, dtype=np.float64)
+        given = values[~np.isnan(values)] if self.nullable else values
+        ok = np.isfinite(given)
+        if self.minimum is not None:
+            ok &= (given > self.minimum) if self.min_exclusive else (given >= self.minimum)
+        if self.maximum is not None:
+            ok &= (given < self.maximum) if self.max_exclusive else (given <= self.maximum)
+        if not ok.all():
+            raise ValueError(f"{self.name}: must be {'NaN (off) or ' * self.nullable}in "
+                             f"{self.interval()}")
+
+    def interval(self) -> str:
+        return (f"{'(' if self.min_exclusive else '['}{self.minimum:g}, {self.maximum:g}"
+                f"{')' if self.max_exclusive else ']'}")
+
+    def describe(self) -> dict[str, Any]:
+        """The JSON description the page builds its controls from (``GET /api/limits``)."""
+        out: dict[str, Any] = {"name": self.name, "label": self.label, "where": self.where,
+                               "kind": self.kind, "default": self.default,
+                               "nullable": self.nullable, "description": self.description,
+                               "heading": self.heading or self.name,
+                               "tunable": self.tuning is not None}
+        if self.kind == "number":
+            out.update(min=self.minimum, max=self.maximum, min_exclusive=self.min_exclusive,
+                       max_exclusive=self.max_exclusive, off=self.default)
+        return out
+
+
+_REGISTRY: dict[str, Stage] = {}
+
+
+def register(stage: Stage) -> Stage:
+    """Add a stage (after the others); its name must be new."""
+    if stage.name in _REGISTRY:
+        raise ValueError(f"stage {stage.name!r} is registered already")
+    _REGISTRY[stage.name] = stage
+    return stage
+
+
+def unregister(name: str) -> None:
+    """Remove a stage (a test's own)."""
+    _REGISTRY.pop(name, None)
+
+
+def stages(where: str | None = None) -> tuple[Stage, ...]:
+    """The stages in registry order, or those acting at ``where``."""
+    return tuple(s for s in _REGISTRY.values() if where is None or s.where == where)
+
+
+def names() -> tuple[str, ...]:
+    return tuple(_REGISTRY)
+
+
+def get(name: str) -> Stage:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown stage {name!r} (expected one of {names()})") from None
+
+
+def tunable() -> tuple[Stage, ...]:
+    """The stages the optimiser can tune, in chain order (a stage is tuned on the output of
+    those before it)."""
+    return tuple(sorted((s for s in _REGISTRY.values() if s.tuning is not None),
+                        key=lambda s: WHERE.index(s.where)))
+
+
+def tunable_names() -> tuple[str, ...]:
+    """The tunable stages' names in registry order (the JSON and request order)."""
+    return tuple(s.name for s in _REGISTRY.values() if s.tuning is not None)
+
+
+def off_arrays(n_dofs: int) -> dict[str, np.ndarray]:
+    """Every stage's (D,) array, all off."""
+    return {s.name: np.full(n_dofs, s.fill, dtype=s.dtype) for s in _REGISTRY.values()}
+
+
+# -- the batch chain (offline scoring, the optimiser) -------------------------------------------
+def staged_thresholds(x: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
+                      arrays: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    """The thresholds after the ``"thresholds"`` stages on in ``arrays``, (..., D, 2); None
+    when none is on (the thresholds stay (D, 2))."""
+    out = None
+    for stage in stages("thresholds"):
+        values = arrays.get(stage.name)
+        if values is None or not stage.is_on(values).any():
+            continue
+        out = stage.batch(x, thresholds if out is None else out, gains, values)  # type: ignore[misc]
+    return out
+
+
+def modify_varying(x: np.ndarray, thresholds: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """``modify`` with thresholds that vary by sample: ``x`` (..., D), ``thresholds``
+    (..., D, 2), ``gains`` (D, 2). Same formula, same operations."""
+    x = np.asarray(x, dtype=np.float64)
+    gains = np.asarray(gains, dtype=np.float64)
+    t_pos, t_neg = thresholds[..., 0], thresholds[..., 1]
+    positive = (x * gains[:, 0] - t_pos) / (1.0 - t_pos)
+    negative = (x * gains[:, 1] + t_neg) / (1.0 - t_neg)
+    y = np.where(x >= 0.0, np.maximum(positive, 0.0), np.minimum(negative, 0.0))
+    return np.clip(y, -1.0, 1.0)
+
+
+def staged_output(state: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
+                  arrays: Mapping[str, np.ndarray] | None) -> np.ndarray:
+    """The (T, D) modified output with the stages of ``arrays`` (name -> (D,); a name
+    absent: off): the thresholds stages, ``modify``, then the output stages."""
+    arrays = arrays or {}
+    varying = staged_thresholds(state, thresholds, gains, arrays)
+    y = modify(state, thresholds, gains) if varying is None else modify_varying(
+        state, varying, gains)
+    for stage in stages("output"):
+        values = arrays.get(stage.name)
+        if values is not None and stage.is_on(values).any():
+            y = stage.batch(y, values)  # type: ignore[misc]
+    return y
+
+
+def staged_command(command: np.ndarray, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The command (..., D) after the ``"command"`` stages."""
+    out = np.array(command, dtype=np.float64)
+    for stage in stages("command"):
+        values = arrays.get(stage.name)
+        if values is not None and stage.is_on(values).any():
+            out = stage.batch(out, values)  # type: ignore[misc]
+    return out
+
+
+def active_dofs(gains: np.ndarray) -> np.ndarray:
+    """(D,) bool: DOFs with a non-zero gain in some direction (a disabled DOF is inactive)."""
+    return np.any(np.asarray(gains, dtype=np.float64) > 0.0, axis=-1)
+
+
+# -- tuning context ---------------------------------------------------------------------------
+@dataclasses.dataclass
+class DofContext:
+    """What a stage's tuning term sees for DOF ``d``: ``x`` (T,) its state with its tuned
+    gains, ``reference`` (T, D) the others' (the latest full decode), the parameters,
+    ``coefficients`` its objective column, the scorer (duck-typed: the evaluate layer's
+    TrialScorer), and ``values`` the DOF's stage values tuned so far (name -> value)."""
+
+    scorer: Any
+    d: int
+    x: np.ndarray
+    reference: np.ndarray
+    thresholds: np.ndarray
+    gains: np.ndarray
+    coefficients: np.ndarray
+    values: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The tuned-so-far values as (D,) arrays (off on the other DOFs)."""
+        n = self.reference.shape[1]
+        out = {}
+        for name, value in self.values.items():
+            stage = get(name)
+            array = np.full(n, stage.fill, dtype=stage.dtype)
+            array[self.d] = value
+            out[name] = array
+        return out
+
+    def states(self) -> np.ndarray:
+        states = np.array(self.reference, dtype=np.float64)
+        states[:, self.d] = self.x
+        return states
+
+    def output(self) -> np.ndarray:
+        """(T,) the DOF's output with the stages tuned so far."""
+        return staged_output(self.states(), self.thresholds, self.gains, self.arrays())[
+            :, self.d]
+
+    def term(self, out: np.ndarray) -> float:
+        """The DOF's objective term of its (T' >= last scored sample,) output stream."""
+        scorer = self.scorer
+        err = out[scorer.window_index] - scorer.cue_windows[:, self.d]
+        sums = np.bincount(scorer.window_trial, err * err, len(scorer.trials))
+        return float(self.coefficients @ scorer.column_rmse_from_sums(sums))
+
+
+class OutputTerm:
+    """The term of a stage acting on the DOF's output stream: ``transform(y, v)`` of the
+    output so far, run up to the last scored sample; values seen are cached (the search asks
+    its best again)."""
+
+    def __init__(self, context: DofContext, transform: Callable[[np.ndarray, float],
+                                                                np.ndarray]):
+        end = int(context.scorer.bounds[:, 1].max())
+        self._y = context.output()[:end]
+        self._context, self._transform = context, transform
+        self._seen: dict[float, float] = {}
+
+    def off(self) -> float:
+        return self._context.term(self._y)
+
+    def __call__(self, v: float) -> float:
+        v = float(v)
+        if v not in self._seen:
+            self._seen[v] = self._context.term(self._transform(self._y, v))
+        return self._seen[v]
