@@ -1,19 +1,20 @@
 // The intended / unintended trade-off (issue 9 §4): a scatter of the frontier's points with the
 // KF and the default MKF marked and dominated points faded; clicking a point shows its
 // parameters and Apply sets them; the point whose parameters are in use stays highlighted.
-// Beside today's curve, the same weights with latch and competition tuned too (issue 25):
+// Beside today's curve, the same weights with the tunable stages tuned too (issue 25):
 // point k of the stages curve is index points.length + k, the index Apply sends.
 
 import { followJob, post } from "./api.js";
 import { COLORS, CONFIG, baseLayout, plotly } from "./charts.js";
 import { DIRECTIONS, dofLabel, pairAt, sameParameters } from "./dofs.js";
-import { describeLimit, limits, markField, parseNumber, withinLimit } from "./limits.js";
+import { describeLimit, limits, markField, parseNumber, stageInfo, stageValueText, tunableStages, withinLimit } from "./limits.js";
 import { applyJobResult } from "./optimise.js";
 import { state, on, decoderPath } from "./state.js";
 import { $, fmt, guarded, h, progressLine } from "./ui.js";
 import { compare, showVerdicts, verdictBox } from "./verdict.js";
 
-export const COMPARE_STAGES = ["latch", "competition"]; // the second curve's stages
+/** The second curve's stages: every stage the server can tune (GET /api/limits). */
+export const compareStages = () => tunableStages().map((s) => s.name);
 const STAGES_COLOR = "#7c3aed";
 
 let frontier = null; // the job's result: {kf, mkf, points: [...], stages_points?: [...]}
@@ -32,9 +33,13 @@ function isStagesPoint(index) {
 
 function sameStages(params, stages) {
   if (!stages) return true; // a point that tuned no stage leaves them as they are
-  return params.dofs.every((dof, d) =>
-    (!stages.latch || (stages.latch[d] ?? null) === (dof.latch ?? null)) &&
-    (!stages.competition || Math.abs((stages.competition[d] ?? 0) - (dof.competition ?? 0)) < 1e-6));
+  return params.dofs.every((dof, d) => Object.entries(stages).every(([name, values]) => {
+    if (!values) return true;
+    const stage = stageInfo(name);
+    const want = values[d] ?? stage.default ?? null;
+    const have = dof[name] ?? stage.default ?? null;
+    return want === null || have === null ? want === have : Math.abs(want - have) < 1e-6;
+  }));
 }
 
 function inUseIndex() {
@@ -44,9 +49,13 @@ function inUseIndex() {
 
 function stagesText(p) {
   if (!p.stages) return "";
-  const latched = (p.stages.latch || []).filter((c) => c !== null).length;
-  const competing = (p.stages.competition || []).filter((c) => c > 0).length;
-  return ` — latch on ${latched} DOF${latched === 1 ? "" : "s"}, competition on ${competing}`;
+  // Per tuned stage, on how many DOFs it does something (not null, not its off value).
+  const parts = Object.entries(p.stages).filter(([, values]) => values).map(([name, values]) => {
+    const stage = stageInfo(name);
+    const on = values.filter((v) => v !== null && v !== (stage.default ?? null)).length;
+    return `${stage.heading || name} on ${on} DOF${on === 1 ? "" : "s"}`;
+  });
+  return parts.length ? ` — ${parts.join(", ")}` : "";
 }
 
 function pointText(p) {
@@ -82,7 +91,7 @@ async function draw() {
   const staged = frontier.stages_points || [];
   const data = [curveTrace(frontier.points, 0, staged.length ? "today's parameters" : "optimised points", COLORS.current, "circle")];
   if (staged.length) {
-    data.push(curveTrace(staged, frontier.points.length, `with ${(frontier.compare_stages || COMPARE_STAGES).join(" and ")}`, STAGES_COLOR, "square"));
+    data.push(curveTrace(staged, frontier.points.length, `with ${(frontier.compare_stages || compareStages()).join(" and ")}`, STAGES_COLOR, "square"));
   }
   if (frontier.kf) {
     data.push({
@@ -135,15 +144,13 @@ function select(index) {
   const p = allPoints()[index];
   $("#frontier-detail").hidden = false;
   $("#frontier-detail-title").textContent = `${pointLabel(index)}: ${pointText(p)}`;
+  const tuned = Object.entries(p.stages || {}).filter(([, values]) => values); // the point's stages, as the server named them
   $("#frontier-detail-table thead").replaceChildren(
     h("tr", {}, h("th", { scope: "col" }, "DOF"),
       ...DIRECTIONS.flatMap((dir) => [h("th", { scope: "col", class: "num" }, `threshold ${dir === "pos" ? "+" : "−"}`), h("th", { scope: "col", class: "num" }, `gain ${dir === "pos" ? "+" : "−"}`)]),
-      ...(p.stages ? [h("th", { scope: "col", class: "num" }, "latch C"), h("th", { scope: "col", class: "num" }, "competition")] : [])),
+      ...tuned.map(([name]) => h("th", { scope: "col", class: "num" }, stageInfo(name).heading || name))),
   );
-  const stageCells = (d) => (p.stages ? [
-    h("td", { class: "num" }, p.stages.latch && p.stages.latch[d] !== null && p.stages.latch[d] !== undefined ? fmt(p.stages.latch[d], 3) : "off"),
-    h("td", { class: "num" }, p.stages.competition ? fmt(p.stages.competition[d] ?? 0, 3) : "—"),
-  ] : []);
+  const stageCells = (d) => tuned.map(([name, values]) => h("td", { class: "num" }, stageValueText(stageInfo(name), values[d])));
   $("#frontier-detail-table tbody").replaceChildren(
     ...state.params.dofs.map((dof, d) => {
       const t = pairAt(p.thresholds, d);
@@ -205,7 +212,7 @@ async function compute(button) {
     if (!state.decoderId) throw new Error("Train or pick a decoder first.");
     bar.show(0, "queued");
     try {
-      const job = await post(decoderPath("/frontier"), { weights: readWeights(), compare_stages: COMPARE_STAGES });
+      const job = await post(decoderPath("/frontier"), { weights: readWeights(), compare_stages: compareStages() });
       const done = await followJob(job, (j) => bar.show(j.progress ?? 0, j.message || j.state));
       const result = done.result || {};
       if (!Array.isArray(result.points)) throw new Error("The frontier job finished without points in its result.");
@@ -232,7 +239,7 @@ export function setupFrontier() {
       button.disabled = true;
       try {
         const p = allPoints()[chosen];
-        const what = isStagesPoint(chosen) ? `frontier point ${chosen - frontier.points.length + 1} with ${(frontier.compare_stages || COMPARE_STAGES).join(" and ")}` : `frontier point ${chosen + 1}`;
+        const what = isStagesPoint(chosen) ? `frontier point ${chosen - frontier.points.length + 1} with ${(frontier.compare_stages || compareStages()).join(" and ")}` : `frontier point ${chosen + 1}`;
         await applyJobResult(frontierJob, chosen, `${what} (intended weight ${p.intended_weight}) of job ${frontierJob}`);
       } finally {
         button.disabled = chosen === inUseIndex();

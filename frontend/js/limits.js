@@ -8,6 +8,7 @@
 
 import { get } from "./api.js";
 import { BOUNDS } from "./dofs.js";
+import { fmt, h } from "./ui.js";
 
 /** The server's answer: {params, simulate, train, optimize, frontier, live, task}. */
 export const limits = {};
@@ -155,8 +156,38 @@ function applyToInput(input) {
 }
 
 /** Fetch the limits, set the parameter bounds and the forms' fields. Call once at boot. */
+/** The output stages the server describes (GET /api/limits, params.stage_registry), in its order. */
+export function stageRegistry() {
+  return (limits.params && limits.params.stage_registry) || [];
+}
+
+/** The stages the optimiser can tune. */
+export function tunableStages() {
+  return stageRegistry().filter((s) => s.tunable);
+}
+
+/** One stage's description by name (a name the server does not describe: its name as label). */
+export function stageInfo(name) {
+  return stageRegistry().find((s) => s.name === name) || { name, label: name, heading: name, nullable: false };
+}
+
+/** One stage value in words: off (null, or a non-nullable stage at its default) or 3 digits. */
+export function stageValueText(stage, value) {
+  if (value === null || value === undefined) return stage.nullable ? "off" : "—";
+  return fmt(value, 3);
+}
+
+function buildStageChoices() {
+  const box = document.querySelector("#optimise-stages");
+  if (!box) return;
+  const legend = box.querySelector("legend");
+  box.replaceChildren(...[legend, ...tunableStages().map((s) => h("label", {},
+    h("input", { type: "checkbox", name: "optimise-stage", value: s.name }), ` ${s.label}`))].filter(Boolean));
+}
+
 export async function loadLimits() {
   Object.assign(limits, await get("/api/limits"));
+  buildStageChoices();
   const { threshold, gain } = limits.params;
   BOUNDS.threshold.min = threshold.min;
   // An exclusive maximum: the slider stops one step below it.

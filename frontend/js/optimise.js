@@ -3,7 +3,7 @@
 
 import { followJob, post } from "./api.js";
 import { DIRECTIONS, dofLabel, pairAt } from "./dofs.js";
-import { limits, parseNumber, withinLimit } from "./limits.js";
+import { limits, parseNumber, stageInfo, stageValueText, withinLimit } from "./limits.js";
 import { askReason } from "./reason.js";
 import { state, on, decoderPath, setParams } from "./state.js";
 import { settled } from "./tune.js";
@@ -72,12 +72,11 @@ function renderProposal() {
   const stages = result.stages || null;
   if (stages) {
     state.params.dofs.forEach((dof, d) => {
-      const latch = stages.latch ? stages.latch[d] : undefined;
-      const competition = stages.competition ? stages.competition[d] : undefined;
-      const text = [
-        latch !== undefined ? `latching filter ${latch === null ? "off" : `C ${fmt(latch, 3)}`}` : "",
-        competition !== undefined ? `competition ${fmt(competition, 3)}` : "",
-      ].filter(Boolean).join(", ");
+      // Every tuned stage the result names, described by the server (GET /api/limits).
+      const text = Object.entries(stages).filter(([, values]) => values).map(([name, values]) => {
+        const stage = stageInfo(name);
+        return `${stage.label} ${stageValueText(stage, values[d])}`;
+      }).join(", ");
       rows.push(h("tr", { class: "stage-row", dataset: { dof: dof.name } },
         h("th", { scope: "row", colspan: 2 }, `${dofLabel(dof.name).title}: stages`),
         h("td", { colspan: 4 }, text)));
