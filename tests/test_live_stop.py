@@ -143,7 +143,7 @@ def test_while_a_recording_looks_for_its_stream_other_starts_are_refused_at_once
     """A real-clock recording looking for an lsl-raw stream holds the acquisition's lock; a
     second recording or monitor start used to queue behind it, each holding a server thread
     for the lookup's timeout. Now they are refused at once and the lookup shows."""
-    running, client, decoder = server
+    running, client, _ = server
     client.post("/api/live/stop", json={"wait": True})  # a real-clock recording needs the hand
     assert client.get("/api/signals").status_code == 200  # the acquisition process is up
     source = {"kind": "lsl-raw", "name": f"nowhere-{uuid.uuid4().hex}", "timeout_s": LOOKUP_S}

@@ -18,7 +18,7 @@ from handtune.evaluate.scoring import TrialScorer
 from handtune.evaluate.split import split_trials
 from handtune.live import LiveParams
 from handtune.live.stages import OutputStages
-from handtune.params import ParamsError, patched, params_from_dicts
+from handtune.params import ParamsError, params_from_dicts, patched
 from test_api import _settings, train, upload, wait_job
 
 NAME = "offset"  # a per-DOF offset added to the modified output (then clipped)

@@ -52,12 +52,12 @@ from .metrics import HOLD_WINDOW
 from .objective import (
     DEFAULT_OBJECTIVE,
     OBJECTIVES,
-    stage_names,
     OptimizationResult,
     Progress,
     check_objective,
     check_stages,
     objective_value,
+    stage_names,
 )
 from .scoring import TrialScorer
 from .stage_tuning import _tune_stages  # noqa: F401

@@ -115,8 +115,9 @@ class Stage:
             return value
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
                                                                np.floating)):
-            raise ValueError(f"expected a number{' or null' if self.nullable else ''}, got "
-                             f"{type(value).__name__}")
+            # a ValueError, not a TypeError: pydantic answers it as a 422 at the field
+            raise ValueError(f"expected a number{' or null' if self.nullable else ''}, "  # noqa: TRY004
+                             f"got {type(value).__name__}")
         try:
             value = float(value)
         except OverflowError:  # a huge JSON integer
