@@ -59,7 +59,7 @@ from .reach import (
     threshold_limit,
 )
 from .scoring import ColumnRecursion, TrialScorer
-from .stage_tuning import _tune_stages
+from .stage_tuning import _tune_coupled, _tune_stages, per_dof_stages
 
 THRESHOLD_BOUNDS = (0.0, 0.5)
 GAIN_BOUNDS = (0.5, 3.0)
@@ -239,7 +239,8 @@ def optimize_parameters(
         report(1.0, f"uniform threshold {value:.3f}")
     else:
         names = scorer.aligned.dof_names
-        n_searches = max(int(cued.sum()) * 2 + len(stages) * int(cued.any(axis=1).sum()), 1)
+        per_dof = per_dof_stages(stages)  # the others couple the DOFs: tuned after all
+        n_searches = max(int(cued.sum()) * 2 + len(per_dof) * int(cued.any(axis=1).sum()), 1)
         done = 0
         reference = scorer.state(gains)
         for d in np.flatnonzero(cued.any(axis=1)):
@@ -275,18 +276,24 @@ def optimize_parameters(
                 evaluations += n + gain_term.inner_evaluations
                 done += 1
                 report(done / n_searches, f"{names[d]} gain {'+-'[j]} {gains[d, j]:.3f}")
-            if stages:
+            if per_dof:
                 lower, upper = state_bounds(gains[d][None, :])
                 values, n = _tune_stages(
-                    scorer, d, stages, recursion.run(lower[0], upper[0]), reference, thresholds,
+                    scorer, d, per_dof, recursion.run(lower[0], upper[0]), reference, thresholds,
                     gains, c, xatol)
                 evaluations += n
                 for name, value in values.items():
                     arrays[name][d] = value  # type: ignore[index]
-                done += len(stages)
+                done += len(per_dof)
                 report(done / n_searches, f"{names[d]} stages: " + ", ".join(
                     f"{name} {_stage_text(value)}" for name, value in values.items()))
             reference = scorer.state(gains)  # the real effect of this DOF's gains on all
+        if arrays is not None and len(per_dof) < len(stages):
+            evaluations += _tune_coupled(scorer, np.flatnonzero(cued.any(axis=1)), stages,
+                                         arrays, thresholds, gains, coef, xatol)
+            report(1.0, "coupled stages: " + ", ".join(
+                f"{name} {np.round(arrays[name], 3).tolist()}" for name in stages
+                if name not in per_dof))
 
     # The search bounds above use the held-out states of each DOF's turn; a full decode
     # (with the stages) decides, and whatever still falls short is changed as little as needed.

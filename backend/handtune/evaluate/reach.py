@@ -186,8 +186,7 @@ def ensure_reachable(
     thresholds, gains = thresholds.copy(), gains.copy()
     stages = None if stages is None else {k: np.array(v, dtype=float) for k, v in stages.items()}
     # Yielding order: the stage nearest the output first (it holds back what the rest pass).
-    yielding = sorted((registry.get(name) for name in stages or ()),
-                      key=lambda s: -registry.WHERE.index(s.where))
+    yielding = [s for s in reversed(registry.chain()) if s.name in (stages or ())]
     cued = (gains > 0) & ~np.isnan(windows.amplitude)
     peaks = windows.reached(scorer.output(thresholds, gains, stages=stages))
     for _ in range(rounds):

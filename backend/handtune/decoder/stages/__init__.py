@@ -17,6 +17,7 @@ from .registry import (
     Ticker,
     Tuning,
     active_dofs,
+    chain,
     get,
     modify_varying,
     names,
@@ -30,14 +31,17 @@ from .registry import (
     tunable_names,
     unregister,
 )
+from .whole import WholeTerm
 
-# The built-in stages, in the order of their JSON keys (a DOF's object, the stages object).
-BUILTIN = ("latch", "competition", "leak", "lock", "link")
+# The built-in stages, in the order of their JSON keys (a DOF's object, the stages object);
+# the order they act in is the registry's chain() (dominance acts before the latch).
+BUILTIN = ("latch", "competition", "leak", "lock", "link", "dominance")
 for _name in BUILTIN:
     importlib.import_module(f"{__name__}.{_name}")
 
 __all__ = [
-    "BUILTIN", "WHERE", "DofContext", "OutputTerm", "Stage", "Term", "Ticker", "Tuning", "active_dofs", "get",
+    "BUILTIN", "WHERE", "DofContext", "OutputTerm", "Stage", "Term", "Ticker", "Tuning", "WholeTerm",
+    "active_dofs", "chain", "get",
     "modify_varying", "names", "off_arrays", "register", "staged_command", "staged_output",
     "staged_thresholds", "stages", "tunable", "tunable_names", "unregister",
 ]

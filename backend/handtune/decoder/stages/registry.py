@@ -6,7 +6,9 @@ offline scorer and the optimiser. Adding a stage is one module that calls :func:
 A stage acts at one place of the chain (:data:`WHERE`): on the thresholds before ``modify``
 (``"thresholds"``), on the modified output (``"output"``), on the command after control
 (``"command"``), or it is a parameter a control mode reads (``"mode"``: acts nowhere itself).
-Stages of one place run in registry order. Numpy only: the home runtime imports this.
+Stages of one place run in registry order, except that a stage with ``before`` runs just
+before the stage it names (its JSON key still comes after). Numpy only: the home runtime
+imports this.
 """
 
 from __future__ import annotations
@@ -53,6 +55,11 @@ class Tuning:
     back_off: Callable[[float], float]
     value: Callable[[float], float] = float
     xatol: float | None = None  # None: the optimiser's own
+    # > 0: the stage couples the DOFs (one DOF's value changes the others' outputs), so it is
+    # tuned after every DOF's turn, on the whole objective (the term's context has
+    # ``objective`` and ``stage_arrays``: see :class:`WholeTerm`), DOF by DOF, this many
+    # times over; a value found is kept only if it beats the DOF's value so far.
+    sweeps: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +93,7 @@ class Stage:
     tuning: Tuning | None = None
     check_set: Callable[[Sequence[Any], Sequence[str]], tuple[int, str] | None] | None = None
     validate: Callable[[np.ndarray], None] | None = None  # a (D,) array's own check
+    before: str | None = None  # chain order: runs just before this stage of its place
 
     def __post_init__(self) -> None:
         if self.where not in WHERE:
@@ -208,8 +216,26 @@ def unregister(name: str) -> None:
 
 
 def stages(where: str | None = None) -> tuple[Stage, ...]:
-    """The stages in registry order, or those acting at ``where``."""
-    return tuple(s for s in _REGISTRY.values() if where is None or s.where == where)
+    """The stages in registry order (the JSON order), or those acting at ``where`` in the
+    order they run (:func:`chain`)."""
+    if where is None:
+        return tuple(_REGISTRY.values())
+    return tuple(s for s in chain() if s.where == where)
+
+
+def chain() -> tuple[Stage, ...]:
+    """Every stage in the order it acts: by place (:data:`WHERE`), within a place in registry
+    order with each stage that has ``before`` moved just ahead of the stage it names."""
+    out: list[Stage] = []
+    for where in WHERE:
+        place = [s for s in _REGISTRY.values() if s.where == where]
+        for stage in [s for s in place if s.before is not None]:
+            target = next((s for s in place if s.name == stage.before), None)
+            if target is not None:
+                place.remove(stage)
+                place.insert(place.index(target), stage)
+        out.extend(place)
+    return tuple(out)
 
 
 def names() -> tuple[str, ...]:
@@ -226,8 +252,7 @@ def get(name: str) -> Stage:
 def tunable() -> tuple[Stage, ...]:
     """The stages the optimiser can tune, in chain order (a stage is tuned on the output of
     those before it)."""
-    return tuple(sorted((s for s in _REGISTRY.values() if s.tuning is not None),
-                        key=lambda s: WHERE.index(s.where)))
+    return tuple(s for s in chain() if s.tuning is not None)
 
 
 def tunable_names() -> tuple[str, ...]:
@@ -302,7 +327,10 @@ class DofContext:
     """What a stage's tuning term sees for DOF ``d``: ``x`` (T,) its state with its tuned
     gains, ``reference`` (T, D) the others' (the latest full decode), the parameters,
     ``coefficients`` its objective column, the scorer (duck-typed: the evaluate layer's
-    TrialScorer), and ``values`` the DOF's stage values tuned so far (name -> value)."""
+    TrialScorer), and ``values`` the DOF's stage values tuned so far (name -> value).
+    For a stage that couples the DOFs (``Tuning.sweeps``): ``objective`` the whole
+    objective's (N, D) coefficients and ``stage_arrays`` every stage's (D,) values so far
+    on every DOF (``values`` then overrides DOF d's)."""
 
     scorer: Any
     d: int
@@ -312,16 +340,20 @@ class DofContext:
     gains: np.ndarray
     coefficients: np.ndarray
     values: dict[str, float] = dataclasses.field(default_factory=dict)
+    objective: np.ndarray | None = None
+    stage_arrays: Mapping[str, np.ndarray] | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The tuned-so-far values as (D,) arrays (off on the other DOFs)."""
+        """The tuned-so-far values as (D,) arrays (off on the other DOFs, unless
+        ``stage_arrays`` gives theirs)."""
         n = self.reference.shape[1]
-        out = {}
+        out = {k: np.array(v) for k, v in (self.stage_arrays or {}).items()}
         for name, value in self.values.items():
             stage = get(name)
-            array = np.full(n, stage.fill, dtype=stage.dtype)
+            array = out.get(name)
+            if array is None:
+                array = out[name] = np.full(n, stage.fill, dtype=stage.dtype)
             array[self.d] = value
-            out[name] = array
         return out
 
     def states(self) -> np.ndarray:
@@ -362,3 +394,4 @@ class OutputTerm:
         if v not in self._seen:
             self._seen[v] = self._context.term(self._transform(self._y, v))
         return self._seen[v]
+
