@@ -250,9 +250,27 @@ def test_the_live_loop_decodes_an_lsl_raw_stream(tmp_path):
             sender.send(np.zeros(len(DOF_NAMES)))
             time.sleep(1 / 60)
         loop = service.running_loop()
-        # every frame sent becomes features, and steps the filter
-        assert wait_for(lambda: loop.source.frames.frames_ == 45, 30), \
-            (loop.source.frames.frames_, loop.source.streams.stats())
+        sent = {kind: len(sender.samples(kind)) for kind in ("neural", "emg")}
+
+        def arrived() -> dict | None:  # every sample sent, taken by the source
+            stats = loop.source.streams.stats()
+            done = all(stats[k]["samples"] + stats[k]["skipped_for_alignment"] == n
+                       for k, n in sent.items())
+            return stats if done else None
+
+        assert wait_for(lambda: arrived() is not None, 30), (sent, loop.source.streams.stats())
+        stats = arrived()
+        # The streams are aligned on their first stamps as each inlet's clock correction
+        # (estimated apart) puts them: on a busy machine the two estimates differ by up to
+        # ~1 ms, more than the sender's 0.1 ms lead of the neural stream, and the earlier
+        # stream's first samples are then skipped; the first frame is then never complete
+        # in it (nothing comes after the 45th frame here). Never more than that frame.
+        skipped = {k: s["skipped_for_alignment"] for k, s in stats.items()}
+        assert all(n < stats[k]["rate_hz"] / 30 for k, n in skipped.items()), stats
+        whole = 45 if not any(skipped.values()) else 44
+        # every frame whose samples all came becomes features, and steps the filter
+        assert wait_for(lambda: loop.source.frames.frames_ == whole, 30), \
+            (loop.source.frames.frames_, stats)
         assert wait_for(lambda: service.status()["ticks"]["count"] > 60, 30)
         assert service.status()["faults"]["wrong_length_frames"] == 0
     finally:
