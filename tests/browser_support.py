@@ -4,10 +4,21 @@ view's test uses to set up the state it needs (a session, a decoder, the live lo
 
 The server runs ``handtune.api.create_app`` under uvicorn on a free port with a temporary data
 directory and the viser viewer on another free port, exactly as ``handtune serve`` would; the
-browser is ``/usr/bin/chromium`` driven by Playwright (never ``playwright install``). Both are
-module-scoped: each ``test_browser_*`` module has its own server and store, and each of its
-tests sets up what it needs through the API, so any test runs alone or in any order.
-Import the fixtures into a test module by name (``from browser_support import browser, ...``).
+browser is ``/usr/bin/chromium`` driven by Playwright (never ``playwright install``), one per
+module (each test opens a fresh context and page). Import the fixtures into a test module
+by name (``from browser_support import browser, ...``).
+
+**One server or its own.** Starting a server (four processes importing the numeric libraries:
+the API, two job workers, the live process) takes 10-30 s, so a module marked
+``pytest.mark.shared_server`` shares one server and store with the other such modules of its
+test process (an xdist worker runs whole modules, ``--dist loadfile``, one after the other);
+a module without the mark has its own, with a fresh store (it needs an empty store, or it
+breaks the store on purpose). A shared module must not depend on what others left: it creates
+what it needs (:func:`ensure_decoder` gives the worker's trained decoder, the newest one, as
+the page opens it), looks only at its own rows (never counts a whole list) and finds the store
+as a fresh one would be: at its start and end the live loop, the signal monitor and a running
+recording are stopped, and at its end the decoders it added are deleted and the parameters it
+changed put back (:func:`_tidy`). Its accounts have names no other module uses.
 """
 
 from __future__ import annotations
@@ -122,19 +133,85 @@ def serve(data_dir: Path, log: Path) -> Iterator[LiveServer]:
             proc.wait(timeout=5)
 
 
-@pytest.fixture(scope="module")
-def live_server(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[LiveServer]:
-    """The server (:func:`serve`) with a fresh store, for one test module."""
-    log = OUTPUT / f"browser-server-{request.module.__name__}.log"
-    with serve(tmp_path_factory.mktemp("store"), log) as server:
+@pytest.fixture(scope="session")
+def shared_live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """The server the ``shared_server`` modules of this test process share (see the module's
+    docstring); started by the first of them."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    log = OUTPUT / f"browser-server-shared-{worker}.log"
+    with serve(tmp_path_factory.mktemp("shared-store"), log) as server:
         yield server
 
 
 @pytest.fixture(scope="module")
+def live_server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
+    """The server (:func:`serve`) for one test module: with the mark ``shared_server`` the
+    test process's shared one (tidied at the module's start and end, :func:`_tidy`), else its
+    own with a fresh store."""
+    if request.node.get_closest_marker("shared_server") is None:
+        log = OUTPUT / f"browser-server-{request.module.__name__}.log"
+        with serve(tmp_path_factory.mktemp("store"), log) as server:
+            yield server
+        return
+    server = request.getfixturevalue("shared_live_server")
+    with server.client() as client:
+        found = _tidy(client, None)
+    try:
+        yield server
+    finally:
+        with server.client() as client:
+            _tidy(client, found)
+
+
+def _tidy(api: httpx.Client, found: dict[str, int] | None) -> dict[str, int]:
+    """Nothing running: the live loop, a hand-matching task, a recording and the signal
+    monitor stopped (waited for, with a deadline). With ``found`` (decoder id -> parameter
+    version, as :func:`_tidy` returned it at the module's start) also the store as found: the
+    decoders added since deleted, the parameters changed since put back (a new version equal
+    to the one found). Returns the decoders and versions now."""
+    stop_live(api)
+
+    def recording() -> dict:
+        r = api.get("/api/recordings/current")
+        return (r.json() or {}) if r.status_code == 200 else {}
+
+    row = recording()
+    if row.get("id") and row.get("state") in ("running", "paused"):
+        api.post(f"/api/recordings/{row['id']}/cancel", json={})
+    wait_for(lambda: recording().get("state") not in ("running", "paused", "saving"), 60,
+             "the recording finished")
+    r = api.post("/api/signals/stop")
+    assert r.status_code == 200, r.text
+    wait_for(lambda: api.get("/api/live").json().get("state") not in ("running", "fault",
+                                                                         "stopping"),
+             30, "the live loop stopped")
+    wait_for(lambda: api.get("/api/signals").json().get("state") != "running", 30,
+             "the signal monitor stopped")
+    decoders = {d["id"] for d in api.get("/api/decoders").json()}
+    if found is not None:
+        for did in decoders - set(found):
+            r = api.delete(f"/api/decoders/{did}")
+            assert r.status_code in (204, 404), r.text
+        for did, version in found.items():
+            if did not in decoders:
+                continue
+            params = api.get(f"/api/decoders/{did}/params").json()
+            if params["version"] != version:
+                r = api.post(f"/api/decoders/{did}/params/revert",
+                             json={"version": version, "reason": "the test module's end"})
+                assert r.status_code == 200, r.text
+    return {d["id"]: api.get(f"/api/decoders/{d['id']}/params").json()["version"]
+            for d in api.get("/api/decoders").json()}
+
+
+@pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
-    """Headless Debian chromium through Playwright; skips when either is missing."""
+    """Headless Debian chromium through Playwright, one for the module (each test opens its
+    own context, :func:`open_dashboard`); skips when either is missing. Module-scoped, not one
+    for the test process: while Playwright's sync API is started the thread's asyncio loop is
+    marked running, and a later module's ``asyncio.run`` would refuse to start."""
     if not CHROMIUM.exists():
         pytest.skip(
             f"{CHROMIUM} not found: install Debian's chromium (scripts/install-chromium.sh, "
@@ -354,6 +431,7 @@ __all__ = [
     "open_dashboard",
     "screenshot",
     "serve",
+    "shared_live_server",
     "simulate_session",
     "start_live",
     "stop_live",

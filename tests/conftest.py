@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from browser_support import shared_live_server  # noqa: F401 - the browser modules' shared server
 from handtune.session import Session
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"

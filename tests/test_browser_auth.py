@@ -1,6 +1,6 @@
 """Accounts in a real browser (issue 15): sign in with a username and password, see who is
-signed in, change the password, sign out; the page covers itself when signed out. This
-module's own server and store."""
+signed in, change the password, sign out; the page covers itself when signed out. On the
+shared server (tests/browser_support.py): its accounts, ines and vance, are its own."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from browser_support import (  # noqa: F401 - fixtures
     screenshot,
 )
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect
@@ -90,7 +90,7 @@ def test_sign_in_who_password_change_and_sign_out(browser, live_server, api):  #
 
 
 def test_a_viewer_is_told_and_offered_no_changes(browser, live_server, api):  # noqa: F811
-    r = api.post("/api/users", json={"username": "vera", "role": "viewer",
+    r = api.post("/api/users", json={"username": "vance", "role": "viewer",
                                      "password": "vera viewer pw"})
     assert r.status_code == 201, r.text
     context = browser.new_context(viewport=VIEWPORT)
@@ -99,7 +99,7 @@ def test_a_viewer_is_told_and_offered_no_changes(browser, live_server, api):  # 
         page.set_default_timeout(30_000)
         page.goto(f"{live_server.url}/")
         page.wait_for_selector("body[data-ready='1']")
-        page.fill("#signin-username", "vera")
+        page.fill("#signin-username", "vance")
         page.fill("#signin-password", "vera viewer pw")
         page.click("#signin-button")
         page.wait_for_selector("body[data-ready='1'][data-signed-in='1']")

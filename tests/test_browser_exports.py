@@ -16,7 +16,7 @@ from browser_support import (  # noqa: F401 - fixtures
 from handtune.runtime import read_unit
 from handtune.runtime.ed25519 import public_keys_from_pem
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect

@@ -17,7 +17,7 @@ from browser_support import (  # noqa: F401 - fixtures
     screenshot,
 )
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect
@@ -59,13 +59,13 @@ def test_an_invalid_entry_is_explained_and_put_back(dashboard, api):  # noqa: F8
     expect(message).to_contain_text("the value in use, 4, was put back")
 
     # a letters-only seed is refused by the page (never silently 0) and by the server
-    before = len(api.get("/api/sessions").json())
+    before = {s["id"] for s in api.get("/api/sessions").json()}
     seed = page.locator("#simulate-seed")
     seed.fill("abc")
     expect(page.locator("#simulate-seed-msg")).to_contain_text('"abc" is not a number')
     seed.press("Enter")
     expect(page.locator("#simulate-error")).to_contain_text('"abc" is not a number')
-    assert len(api.get("/api/sessions").json()) == before
+    assert {s["id"] for s in api.get("/api/sessions").json()} == before
     r = api.post("/api/sessions/simulate", json={"seed": "abc"})
     assert r.status_code == 422 and "seed" in r.json()["detail"]
 

@@ -29,7 +29,7 @@ from browser_support import (  # noqa: F401 - fixtures
 )
 from handtune.decoder import modify
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect
@@ -45,6 +45,12 @@ def decoder_id(api) -> Iterator[str]:  # noqa: F811 - fixture
     stop_live(api)
     yield did
     stop_live(api)
+
+
+def _task_started(response) -> bool:
+    """The answer to the page's POST /api/live/task (the task it started)."""
+    return response.request.method == "POST" and response.url.split("?")[0].endswith(
+        "/api/live/task")
 
 
 def test_a_keyboard_threshold_change_reaches_the_live_output(
@@ -190,7 +196,11 @@ def test_hand_matching_task_and_stop(browser, live_server, api, decoder_id):  # 
         page.fill("#task-duration", "2")
         page.fill("#task-rest", "0.5")
         page.select_option("#task-clock", "virtual")
-        page.click("#task-button")
+        with page.expect_response(_task_started) as started:
+            page.click("#task-button")
+        task = started.value.json()["id"]
+        # the scores of this task (the page opens on the decoder's last one, if any)
+        expect(page.locator("#task-which")).to_contain_text(f"Task {task},", timeout=60_000)
         scores = page.locator("#task-table tbody tr")
         expect(scores).to_have_count(2, timeout=60_000)
         expect(page.locator('#task-table tr[data-condition="kf"]')).to_contain_text("16")

@@ -1,7 +1,11 @@
 """The Sessions view in a real browser (issue 7 §4): an invalid upload shows the API's error
 where the upload was made; the simulate form refuses what the server's limits refuse; a
-simulated demo participant is listed and previewed. The store starts empty (this module's own
-server). Screenshots: sessions-upload-error, sessions (docs)."""
+simulated demo participant is listed and previewed. And signing in (issue 7 §4): without the
+token the page says how to sign in; the token in the address sets the cookie and leaves the
+address bar, and the cookie alone signs in afterwards (moved here from test_browser_signin:
+both need a store without a decoder, one server for the two). The store starts empty and no
+test adds a decoder (this module's own server). Screenshots: sessions-upload-error, sessions
+(docs)."""
 
 from __future__ import annotations
 
@@ -9,7 +13,15 @@ import re
 
 import pytest
 
-from browser_support import api, browser, dashboard, live_server, screenshot  # noqa: F401
+from browser_support import (  # noqa: F401 - fixtures
+    VIEWPORT,
+    api,
+    browser,
+    dashboard,
+    live_server,
+    open_dashboard,
+    screenshot,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -17,6 +29,36 @@ playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright i
 expect = playwright_api.expect
 
 
+# -- signing in (the store without a decoder) --------------------------------------------------
+def test_without_the_token_the_page_says_how_to_sign_in(browser, live_server):  # noqa: F811
+    stranger = browser.new_context(viewport=VIEWPORT)
+    try:
+        lost = stranger.new_page()
+        lost.goto(f"{live_server.url}/")
+        lost.wait_for_selector("body[data-ready='1']")
+        expect(lost.locator("#global-error")).to_contain_text("Not signed in")
+    finally:
+        stranger.close()
+
+
+def test_the_token_signs_in_then_the_cookie(browser, live_server, api):  # noqa: F811
+    assert api.get("/api/decoders").json() == []
+    with open_dashboard(browser, live_server) as dashboard:
+        page = dashboard.page
+        assert "token=" not in page.url
+        expect(page.locator("#global-error")).to_be_hidden()
+        expect(page.locator("#view-sessions")).to_be_visible()  # no decoder yet: Sessions first
+        assert page.evaluate("typeof window.Plotly") == "object", "plotly.js did not load"
+        [cookie] = [c for c in page.context.cookies() if c["name"] == "handtune_token"]
+        assert cookie["value"] == live_server.token and cookie["httpOnly"]
+        page.goto(f"{live_server.url}/")  # the cookie from the first visit signs us in
+        page.wait_for_selector("body[data-ready='1']")
+        expect(page.locator("#global-error")).to_be_hidden()
+        expect(page.locator("#view-sessions")).to_be_visible()
+        dashboard.check_no_errors()
+
+
+# -- the Sessions view ---------------------------------------------------------------------------
 def test_sessions_upload_simulate_and_preview(dashboard, api):  # noqa: F811 - fixtures
     page = dashboard.page
     assert api.get("/api/sessions").json() == []

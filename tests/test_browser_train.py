@@ -14,9 +14,10 @@ from browser_support import (  # noqa: F401 - fixtures
     live_server,
     open_dashboard,
     screenshot,
+    wait_for,
 )
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect
@@ -34,6 +35,14 @@ def test_train_from_a_session_row(browser, live_server, api):  # noqa: F811 - fi
         expect(page.locator("#train-session")).to_have_value(session["id"])
         expect(page.locator("#train-channels")).to_have_value(str(TRAIN["channels"]))
         page.click("#train-button")
+
+        def trained() -> list[dict]:
+            return [d for d in api.get("/api/decoders").json() if d["id"] not in before]
+
+        new = wait_for(trained, 120, "the decoder the page trained")[0]["id"]
+        # the page shows it (before, it may show the facts of another decoder of the store)
+        page.wait_for_function(
+            "(id) => (window.handtune.state.decoder || {}).id === id", arg=new, timeout=60_000)
         lag = page.locator('#train-result-list dd[data-fact="lag"]')
         expect(lag).to_contain_text("samples", timeout=60_000)
         expect(

@@ -23,7 +23,7 @@ from browser_support import (  # noqa: F401 - fixtures
     wait_job,
 )
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect
@@ -165,8 +165,7 @@ def test_a_typed_threshold_is_checked_before_it_is_sent(browser, live_server, ap
 def test_at_a_clinic_monitors_size(browser, live_server, api):  # noqa: F811 - fixtures
     """Tune (live, optimised parameters) and Evaluate at 1920 x 1080."""
     did = ensure_decoder(api)["id"]
-    if not any(h["source"] == "optimiser" for h in
-               api.get(f"/api/decoders/{did}/params/history").json()):
+    if api.get(f"/api/decoders/{did}/params/history").json()[-1]["source"] != "optimiser":
         job = api.post(f"/api/decoders/{did}/optimize", json={})
         assert job.status_code == 202, job.text
         wait_job(api, job.json()["id"])

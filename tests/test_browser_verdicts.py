@@ -22,7 +22,7 @@ from browser_support import (  # noqa: F401 - fixtures
     stop_live,
 )
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.shared_server]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 expect = playwright_api.expect
@@ -111,7 +111,12 @@ def test_the_task_result_has_statistics_verdicts_and_a_csv(browser, live_server,
         page.fill("#task-duration", "2")
         page.fill("#task-rest", "0,5")  # a decimal comma
         page.select_option("#task-clock", "virtual")
-        page.click("#task-button")
+        with page.expect_response(lambda r: r.request.method == "POST" and r.url.split("?")[0]
+                                  .endswith("/api/live/task")) as started:
+            page.click("#task-button")
+        task = started.value.json()["id"]
+        # this task's result (the page opens on the decoder's last one, if any)
+        expect(page.locator("#task-which")).to_contain_text(f"Task {task},", timeout=120_000)
         expect(page.locator("#task-stats")).to_be_visible(timeout=120_000)
         box_id = "task-verdict-kf-current"
         expect(page.locator(f"#{box_id}")).to_contain_text("current parameters against the plain KF")
