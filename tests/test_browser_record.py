@@ -51,6 +51,23 @@ WATCH_PHASES = """() => {
   note();
   new MutationObserver(note).observe(phase, { childList: true, characterData: true, subtree: true });
 }"""
+# Every text the elements of these ids show from now on (window.textsShown[id]): a 6-trial
+# recording lasts ~13 s, and on a busy machine a trial or a 1 s hold has passed before the test
+# looks, so the test asks what was shown, not what shows now.
+WATCH_TEXTS = """(ids) => {
+  const shown = window.textsShown = {};
+  for (const id of ids) {
+    const el = document.getElementById(id);
+    const seen = shown[id] = [];
+    const note = () => {
+      const now = el.textContent.trim();
+      if (seen[seen.length - 1] !== now) seen.push(now);
+    };
+    note();
+    new MutationObserver(note).observe(el, { childList: true, characterData: true, subtree: true });
+  }
+}"""
+SHOWED = """([id, text]) => (window.textsShown[id] || []).some((t) => t.includes(text))"""
 
 
 class Streamer:
@@ -166,6 +183,7 @@ def test_signals_record_and_the_participant_page(browser, live_server, api):  # 
             for i in range(3, 13):  # three movements
                 boxes.nth(i).uncheck()
             page.fill("#record-notes", "demo: three movements, two trials each")
+            page.evaluate(WATCH_TEXTS, ["record-trial-text", "record-phase"])
             page.click("#record-start")
             expect(page.locator("#record-run")).to_be_visible()
             # the participant's page, a click away (on a second screen), opened as the recording
@@ -176,11 +194,14 @@ def test_signals_record_and_the_participant_page(browser, live_server, api):  # 
             patient.set_viewport_size({"width": 1280, "height": 800})
             patient.wait_for_selector("#patient-phase", state="attached")
             patient.evaluate(WATCH_PHASES)
-            expect(page.locator("#record-trial-text")).to_contain_text("trial 2 of 6",
-                                                                       timeout=60_000)
+            patient.evaluate(WATCH_TEXTS, ["patient-trial"])
+            page.wait_for_function(SHOWED, arg=["record-trial-text", "trial 2 of 6"],
+                                   polling=100, timeout=60_000)
             frame = page.frame_locator("#viewer-frame")
             expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
-            expect(page.locator("#record-phase")).to_have_text("hold", timeout=30_000)
+            page.wait_for_function(
+                "([id, text]) => (window.textsShown[id] || []).includes(text)",
+                arg=["record-phase", "hold"], polling=100, timeout=30_000)
             # the hand at its hold pose: two more frames drawn
             wait_viewer_frames(page.locator("#viewer-frame"), 2, from_now=True)
             screenshot(page, "record", docs=True)
@@ -189,7 +210,8 @@ def test_signals_record_and_the_participant_page(browser, live_server, api):  # 
             expect(patient.locator("#patient-hand")).to_be_visible(timeout=30_000)
             expect(patient.frame_locator("#patient-hand").locator("canvas").first
                    ).to_be_visible(timeout=30_000)
-            expect(patient.locator("#patient-trial")).to_contain_text("of 6", timeout=30_000)
+            patient.wait_for_function(SHOWED, arg=["patient-trial", "of 6"], polling=100,
+                                      timeout=30_000)
             # the viewer's first frames after connecting (a second's worth at its software pace)
             wait_viewer_frames(patient.locator("#patient-hand"), 12)
             # it said "move", naming the movement (see WATCH_PHASES)
