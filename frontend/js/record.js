@@ -237,7 +237,11 @@ export function setupRecord() {
   $("#record-resume").addEventListener("click", command("resume"));
   $("#record-redo").addEventListener("click", command("redo"));
   $("#record-cancel").addEventListener("click", command("cancel"));
-  $("#record-train").addEventListener("click", () => { location.hash = "#train"; });
+  $("#record-train").addEventListener("click", () => {
+    // "Train on it": the session just recorded, not the one the Train view had picked before
+    if (record.sessionId) $("#train-session").value = record.sessionId;
+    location.hash = "#train";
+  });
   $("#record-recalibrate").addEventListener("click", (ev) =>
     guarded(ev.currentTarget, "record-run-error", recalibrate));
 }
