@@ -43,8 +43,8 @@ def test_without_the_token_the_page_says_how_to_sign_in(browser, live_server):  
 
 def test_the_token_signs_in_then_the_cookie(browser, live_server, api):  # noqa: F811
     assert api.get("/api/decoders").json() == []
-    with open_dashboard(browser, live_server) as dashboard:
-        page = dashboard.page
+    with open_dashboard(browser, live_server) as signed_in:
+        page = signed_in.page
         assert "token=" not in page.url
         expect(page.locator("#global-error")).to_be_hidden()
         expect(page.locator("#view-sessions")).to_be_visible()  # no decoder yet: Sessions first
@@ -55,7 +55,7 @@ def test_the_token_signs_in_then_the_cookie(browser, live_server, api):  # noqa:
         page.wait_for_selector("body[data-ready='1']")
         expect(page.locator("#global-error")).to_be_hidden()
         expect(page.locator("#view-sessions")).to_be_visible()
-        dashboard.check_no_errors()
+        signed_in.check_no_errors()
 
 
 # -- the Sessions view ---------------------------------------------------------------------------
