@@ -25,6 +25,9 @@ expect = playwright_api.expect
 
 def test_every_limited_field_takes_its_limit_from_the_server(dashboard, api):  # noqa: F811
     page = dashboard.page
+    ensure_decoder(api)  # the Tune rows' stage boxes are limited fields too
+    page.reload()
+    page.wait_for_selector("body[data-ready='1'] #dof-rows .dof-row")
     limits = api.get("/api/limits").json()
     fields = page.evaluate("""() => Array.from(document.querySelectorAll('input[data-limit]'))
         .map((el) => [el.id, el.dataset.limit, el.type, el.getAttribute('aria-description')])""")
@@ -32,6 +35,12 @@ def test_every_limited_field_takes_its_limit_from_the_server(dashboard, api):  #
                                       "train.channels", "train.seed", "task.trials",
                                       "task.duration_s", "task.rest_s", "task.target",
                                       "task.window"}
+    # every number stage of the server's registry, on every DOF
+    number_stages = {f"params.{s['name']}" for s in limits["params"]["stage_registry"]
+                     if s["kind"] == "number"}
+    assert number_stages and {f[1] for f in fields} >= number_stages
+    n_dofs = page.locator("#dof-rows .dof-row").count()
+    assert sum(f[1] in number_stages for f in fields) == n_dofs * len(number_stages)
     for ident, key, kind, description in fields:
         form, name = key.split(".")
         limit = limits[form][name]

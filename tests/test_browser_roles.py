@@ -173,6 +173,8 @@ def test_no_control_offered_is_refused(browser, live_server, api, role):  # noqa
                 rows = page.locator("#dof-rows input")
                 assert rows.count() > 10
                 assert all(rows.nth(i).is_disabled() for i in range(rows.count()))
+                picks = page.locator("#dof-rows select")  # the output stages' DOF pickers
+                assert all(picks.nth(i).is_disabled() for i in range(picks.count()))
                 expect(page.locator("#dof-rows-refused")).to_contain_text(
                     "needs the role \u201cclinician\u201d; you are signed in as vera, a viewer")
                 assert "needs the role" in (rows.first.get_attribute("title") or "")

@@ -4,10 +4,14 @@
 // once (POST …/params/{dof}/preview, nothing stored), so the hand and the traces follow each
 // step; the gesture is one PATCH of that DOF once it settles (SETTLE_MS quiet, the pointer let
 // go, the control left, Enter in the box). Reset to defaults reverts to the trained version.
+// Below the directions, a collapsed "stages" line per DOF opens the output stages the server
+// describes (GET /api/limits, params.stage_registry; no stage is named here): a box per number
+// stage with its limits, "off" for a stage that can be null, a DOF picker for a link. A stage
+// value is a typed value: checked against the server's limits, then one PATCH at once.
 
 import { get, patch, post } from "./api.js";
 import { BOUNDS, DIRECTIONS, FIELDS, dofLabel } from "./dofs.js";
-import { describeLimit, limits, markField, parseNumber, withinLimit } from "./limits.js";
+import { describeLimit, limits, markField, parseNumber, stageRegistry, withinLimit } from "./limits.js";
 import { NoReason, askReason, sessionReason, startEditing } from "./reason.js";
 import { state, on, emit, decoderPath, setParams, reloadParams } from "./state.js";
 import { $, clearError, confirmAction, guarded, h, showError } from "./ui.js";
@@ -89,7 +93,144 @@ function parameterControl(dofName, field, dir) {
   );
 }
 
-function dofRow(dof) {
+const stageId = (dof, stage, suffix = "") => `stage-${dof}-${stage}${suffix}`;
+
+/** A stage value as typed or shown: up to 6 significant digits, no trailing zeros. */
+const short = (value) => String(Number(Number(value).toPrecision(6)));
+
+/** Whether a stage's value does something (not null, not its off value). */
+function stageOn(stage, value) {
+  if (value === null || value === undefined) return false;
+  const off = stage.kind === "number" && "off" in stage ? stage.off : stage.default;
+  return value !== off && value !== (stage.default ?? null);
+}
+
+/** "stages: latch C 12, dominate 2.1" (the server's short headings) or "stages: off". */
+function stagesSummary(dof) {
+  const on = stageRegistry().filter((s) => stageOn(s, dof[s.name])).map((s) =>
+    `${s.heading || s.name} ${s.kind === "dof" ? dofLabel(dof[s.name]).title.split(" (")[0] : short(dof[s.name])}`);
+  return `stages: ${on.length ? on.join(", ") : "off"}`;
+}
+
+/** One number stage: its box (limits from the server, data-limit="params.<name>"), and for a
+ * stage that can be null an "off" checkbox; an empty box is off too. */
+function numberStage(dofName, stage, name) {
+  const id = stageId(dofName, stage.name);
+  const limit = () => ({ type: "number", ...limits.params[stage.name] });
+  const allowed = () => `${describeLimit(limit())}${stage.nullable ? ", or empty for off" : ""}`;
+  const box = h("input", {
+    type: "text", id, inputmode: "decimal", class: "stage-value",
+    dataset: { dof: dofName, stage: stage.name, limit: `params.${stage.name}` },
+    "aria-label": `${name} — ${stage.label}`, "aria-description": allowed(),
+    placeholder: stage.nullable ? "off" : "",
+  });
+  const off = stage.nullable ? h("input", {
+    type: "checkbox", id: stageId(dofName, stage.name, "-off"), dataset: { dof: dofName, stage: stage.name },
+  }) : null;
+  const inUse = () => {
+    const dof = state.params && state.params.dofs.find((d) => d.name === dofName);
+    return dof ? dof[stage.name] ?? null : null;
+  };
+  const errorId = `dof-${dofName}-error`;
+  const refused = (value) => {
+    if (stage.nullable && box.value.trim() === "") return "";
+    return withinLimit(value, limit()) ? "" : `${name} — ${stage.label}: enter ${allowed()}.`;
+  };
+  box.addEventListener("input", () => markField(box, refused(parseNumber(box.value))));
+  box.addEventListener("change", () => {
+    const typed = box.value.trim();
+    if (stage.nullable && typed === "") {
+      markField(box, "");
+      clearError(errorId);
+      if (inUse() !== null) schedule(dofName, { [stage.name]: null }, 0);
+      if (off) off.checked = true;
+      return;
+    }
+    const value = parseNumber(typed);
+    const message = refused(value);
+    if (message) {
+      const held = inUse();
+      showError(errorId, new Error(`${message.replace(/\.$/, "")} (you typed ${typed}). The value in use stays ${held === null ? "off" : short(held)}.`));
+      return;
+    }
+    clearError(errorId);
+    markField(box, "");
+    if (off) off.checked = false;
+    schedule(dofName, { [stage.name]: value }, 0); // typed and committed: send at once
+  });
+  // An invalid entry never stays in the box: on blur it shows the value in use again.
+  box.addEventListener("blur", () => {
+    if (!refused(parseNumber(box.value))) return;
+    const held = inUse();
+    box.value = held === null ? "" : short(held);
+    if (off) off.checked = held === null;
+    markField(box, "");
+  });
+  if (off) {
+    off.addEventListener("change", () => {
+      if (off.checked) {
+        box.value = "";
+        markField(box, "");
+        clearError(errorId);
+        schedule(dofName, { [stage.name]: null }, 0);
+      } else if (box.value.trim() === "") {
+        // On needs a value: the box asks for one; left empty, the stage stays off.
+        box.focus();
+        markField(box, `${name} — ${stage.label}: type ${describeLimit(limit())} to switch it on.`);
+        box.addEventListener("blur", () => { if (box.value.trim() === "") { off.checked = true; markField(box, ""); } }, { once: true });
+      }
+    });
+  }
+  return [box, off && h("label", { class: "stage-off", for: off.id }, off, " off")];
+}
+
+/** A stage whose value names another DOF: a picker of the other DOFs, or none. */
+function dofStage(dofName, stage, name, names) {
+  const select = h("select", {
+    id: stageId(dofName, stage.name), class: "stage-value", dataset: { dof: dofName, stage: stage.name },
+    "aria-label": `${name} — ${stage.label}`,
+    onchange: (ev) => schedule(dofName, { [stage.name]: ev.currentTarget.value || null }, 0),
+  },
+  h("option", { value: "" }, "none"),
+  ...names.filter((n) => n !== dofName).map((n) => h("option", { value: n }, dofLabel(n).title.split(" (")[0])));
+  return [select];
+}
+
+/** The DOF's output stages, collapsed to one line that says which are on. */
+function stagesBlock(dofName, names) {
+  const registry = stageRegistry();
+  if (!registry.length) return null;
+  const name = dofLabel(dofName).title.split(" (")[0];
+  const items = registry.map((stage) => {
+    const controls = stage.kind === "dof" ? dofStage(dofName, stage, name, names) : numberStage(dofName, stage, name, names);
+    return h("span", { class: "stage", title: stage.description },
+      h("label", { for: stageId(dofName, stage.name), class: "stage-label" }, stage.label),
+      ...controls);
+  });
+  return h("details", { class: "dof-stages", id: stageId(dofName, "all") },
+    h("summary", { title: "Output stages of this DOF: open to see and set them" },
+      h("span", { id: stageId(dofName, "all", "-summary") }, "stages: off")),
+    h("div", { class: "stage-grid" }, ...items));
+}
+
+/** Write the stage values in use into the controls (a control being edited keeps its text). */
+function fillStages(dof) {
+  for (const stage of stageRegistry()) {
+    const control = document.getElementById(stageId(dof.name, stage.name));
+    if (!control) continue;
+    const value = dof[stage.name] ?? null;
+    if (document.activeElement !== control) {
+      control.value = value === null ? "" : stage.kind === "dof" ? value : short(value);
+      if (control.tagName === "INPUT") markField(control, "");
+    }
+    const off = document.getElementById(stageId(dof.name, stage.name, "-off"));
+    if (off && document.activeElement !== control) off.checked = value === null;
+  }
+  const summary = document.getElementById(stageId(dof.name, "all", "-summary"));
+  if (summary) summary.textContent = stagesSummary(dof);
+}
+
+function dofRow(dof, names) {
   const label = dofLabel(dof.name);
   const name = dof.name;
   const modeName = `mode-${name}`;
@@ -119,6 +260,7 @@ function dofRow(dof) {
       h("label", { class: "switch", for: `enabled-${name}` }, enabled, h("span", {}, "enabled")),
       h("fieldset", { class: "segmented" }, h("legend", { class: "sr-only" }, `${label.title} control mode`), ...modes)),
     ...lines,
+    stagesBlock(name, names),
     h("p", { class: "error", id: `dof-${name}-error`, role: "alert", hidden: true }),
   );
 }
@@ -144,6 +286,7 @@ function fillRow(dof) {
   document.getElementById(`enabled-${dof.name}`).checked = Boolean(dof.enabled);
   const radio = document.getElementById(`mode-${dof.name}-${dof.mode}`) || document.getElementById(`mode-${dof.name}-position`);
   if (radio) radio.checked = true;
+  fillStages(dof);
 }
 
 function render({ params }) {
@@ -163,7 +306,8 @@ function render({ params }) {
       if (q.timer) { clearTimeout(q.timer); q.timer = null; flush(name); }
     }
     queues.clear();
-    rows.replaceChildren(...params.dofs.map(dofRow));
+    const all = params.dofs.map((d) => d.name);
+    rows.replaceChildren(...params.dofs.map((d) => dofRow(d, all)));
     rows.dataset.names = names;
     rows.dataset.decoder = state.decoderId;
   }
