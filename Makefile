@@ -7,7 +7,8 @@ HOST ?= 127.0.0.1
 PORT ?= 8000
 VISER_PORT ?= 8080
 # Two test modules at a time (each module's tests on one worker, its servers shared): the
-# suite waits on servers, browsers and real-time streams much of the time.
+# suite waits on servers, browsers and real-time streams much of the time. The 20 slowest
+# tests are printed at the end of every run.
 TEST_WORKERS ?= 2
 
 .PHONY: serve test demo bench bench-busy lint clean
@@ -27,7 +28,7 @@ serve: $(BIN)/.installed
 
 test: $(BIN)/.installed-test
 	bash scripts/install-chromium.sh
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=20
 
 # A simulated participant and a trained decoder, into the store `make serve` opens: both show
 # in the dashboard (Sessions, Tune) with the KF / MKF scores printed here.
