@@ -6,7 +6,9 @@ the simulator; then, in turn:
 - nothing else (the baseline);
 - ``POST /api/live/start`` looking for an LSL stream that does not exist (``timeout_s`` 30);
 - ``POST /api/signals/start`` looking for an ``lsl-raw`` stream that does not exist (30 s);
-- a virtual-clock recording of the simulator, while it records and while it saves.
+- a virtual-clock recording of the simulator, while it records and while it saves;
+- a held-up store: another process holds the database's write lock and 44 PATCHes wait for
+  it, more than the server's 40 shared threads (the stop has threads of its own).
 
 Each time it times ``POST /api/live/stop`` (its answer) and, on the loop's WebSocket, the first
 tick whose commands ramp toward rest; and ``GET /api/live`` during the wait. Prints
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sqlite3
 import statistics
 import tempfile
 import threading
@@ -95,7 +98,10 @@ def drive(client: httpx.Client, decoder: str) -> None:
          lambda c: max(map(abs, c)) > 0.05, 30, "a deflected hand")
 
 
-def measure_stop(client: httpx.Client, ticks: Ticks, rows: dict, name: str) -> None:
+def measure_stop(client: httpx.Client, ticks: Ticks, rows: dict, name: str,
+                 status=None) -> None:
+    """``status``: how to read the loop's state after the stop (default ``GET /api/live``)."""
+    status = status or (lambda: client.get("/api/live").json())
     t0 = time.perf_counter()
     seconds, r = timed(lambda: client.post("/api/live/stop", json={}))
     r.raise_for_status()
@@ -103,7 +109,44 @@ def measure_stop(client: httpx.Client, ticks: Ticks, rows: dict, name: str) -> N
     rows.setdefault(name, {"stop": [], "ramp": [], "status": []})
     rows[name]["stop"].append(seconds)
     rows[name]["ramp"].append(float("nan") if ramp is None else ramp)
-    wait(lambda: client.get("/api/live").json()["state"], lambda s: s == "stopped", 10, "rest")
+    wait(lambda: status()["state"], lambda s: s == "stopped", 10, "rest")
+
+
+POOL = 40  # the server's shared threads (anyio's default limiter)
+
+
+def held_up_store(running, client: httpx.Client, ticks: Ticks, rows: dict, session: str) -> None:
+    """Stop while more PATCHes than the server has shared threads wait for a store whose
+    write lock another process holds."""
+    store_lock = running.app.state.store.db._lock
+
+    def held() -> bool:
+        if store_lock.acquire(blocking=False):
+            store_lock.release()
+            return False
+        return True
+
+    blocker = sqlite3.connect(running.app.state.store.data_dir / "handtune.db", timeout=1)
+    blocker.execute("BEGIN IMMEDIATE")
+    with httpx.Client(base_url=running.url, headers=running.headers, timeout=600,
+                      limits=httpx.Limits(max_connections=POOL + 8)) as crowd:
+        threads = [threading.Thread(target=lambda i=i: crowd.patch(
+            f"/api/sessions/{session}", json={"notes": f"held {i}", "reason": "bench"}),
+            daemon=True) for i in range(POOL + 4)]
+        for thread in threads:
+            thread.start()
+        wait(held, bool, 30, "a PATCH holding the store")
+        wait(lambda: sum(t.name.startswith("AnyIO worker") for t in threading.enumerate()),
+             lambda n: n >= POOL, 60, "the shared threads taken")
+        # GET /api/live needs a shared thread too: read the state from the bridge here
+        measure_stop(client, ticks, rows, "store held up, 44 requests waiting",
+                     status=running.app.state.live.service.status)
+        rows["store held up, 44 requests waiting"].setdefault("waiting", []).append(
+            sum(t.is_alive() for t in threads))
+        blocker.rollback()
+        blocker.close()
+        for thread in threads:
+            thread.join()
 
 
 def status_times(client: httpx.Client, n: int = 10) -> list[float]:
@@ -170,6 +213,9 @@ def main() -> None:
                 measure_stop(client, ticks, rows, name)
                 rows[name]["in_phase"].append(state() == phase)  # still in it after the stop
                 wait(state, lambda s: s not in ("running", "saving"), 300, "the recording's end")
+        for _ in range(args.repeats):
+            drive(client, decoder)
+            held_up_store(running, client, ticks, rows, session)
         ticks.close()
 
     def ms(values: list[float]) -> str:
@@ -185,6 +231,8 @@ def main() -> None:
     for name, r in rows.items():
         note = f"  ({sum(r['in_phase'])} of {len(r['in_phase'])} still {name.split()[-1]} " \
                "after the stop)" if "in_phase" in r else ""
+        if "waiting" in r:
+            note = f"  (requests still waiting when it answered: {r['waiting']})"
         if "before_lookup_ended" in r:
             note = f"  (answered before the lookup ended: {sum(r['before_lookup_ended'])} of " \
                    f"{len(r['before_lookup_ended'])}; lookup {ms(r['lookup'])})"

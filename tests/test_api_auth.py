@@ -584,7 +584,11 @@ def test_live_start_is_audited_with_the_reason(live_env):
     assert r.status_code == 200, r.text
     assert view.post("/api/live/stop", json={}).status_code == 403
     assert clin.post("/api/live/stop", json={"reason": "session over"}).status_code == 200
-    rows = admin.get("/api/audit", params={"decoder": did, "kind": "event"}).json()
+    # the stop's row is written before its answer, or just after it when the store is slow
+    deadline = time.monotonic() + 10
+    while len(rows := admin.get("/api/audit", params={"decoder": did, "kind": "event"}).json()) < 2:
+        assert time.monotonic() < deadline, rows
+        time.sleep(0.05)
     assert [(e["path"], e["user"], e["reason"], e["source"]) for e in rows] == [
         ("live.start", "clin", "first fitting with the hand", "page"),
         ("live.stop", "clin", "session over", "page")]
