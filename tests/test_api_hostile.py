@@ -494,11 +494,12 @@ def test_jobs_beyond_the_queue_cap_are_429(env, monkeypatch):
     first = c.post(f"/api/sessions/{env['sid']}/decoders", json={"channels": 4})
     assert first.status_code == 202, first.text
     try:
-        jobs_before = c.get("/api/jobs").json()
+        # the rows by id: the first job may go from queued to running between two reads
+        jobs_before = [j["id"] for j in c.get("/api/jobs").json()]
         r = c.post(f"/api/sessions/{env['sid']}/decoders", json={"channels": 4})
         assert r.status_code == 429, r.text
         assert "1 jobs are queued or running" in r.json()["detail"]
-        assert c.get("/api/jobs").json() == jobs_before
+        assert [j["id"] for j in c.get("/api/jobs").json()] == jobs_before
     finally:
         release.set()
     _wait(lambda: c.get(f"/api/jobs/{first.json()['id']}").json()["state"] == "done",
