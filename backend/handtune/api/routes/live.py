@@ -25,7 +25,7 @@ from ..sockets import run_until_first_done, until_disconnect
 
 log = logging.getLogger(__name__)
 
-STOP_AUDIT_WAIT_S = 0.25  # how long a stop's answer waits for its audit row
+STOP_AUDIT_WAIT_S = 0.02  # a stop's answer waits this long for its audit row (then it follows)
 
 
 def _log_failure(future: Future[Any]) -> None:
