@@ -4,6 +4,7 @@ simulated participants nobody tuned on.
 
     .venv/bin/python bench/product_loop.py [--participants 6] [--presets amputee-emg,...]
                                            [--trials 4] [--first-seed 2000] [--json OUT]
+                                           [--stages gate,...]
 
 Per participant (``preset``, seed): on a server of its own data directory (live process
 included, as ``handtune serve`` runs it),
@@ -12,7 +13,8 @@ included, as ``handtune serve`` runs it),
    participant, the virtual clock and every other field at its default (the paper's phases,
    ``GET /api/limits`` "record", which the page's Record view shows);
 2. **train**: ``POST /api/sessions/{id}/decoders`` with the defaults;
-3. **optimise**: ``POST /api/decoders/{id}/optimize`` with the defaults and ``apply: true``;
+3. **optimise**: ``POST /api/decoders/{id}/optimize`` with the defaults and ``apply: true``
+   (with ``--stages``, those output stages tuned too);
 4. **task**: ``POST /api/live/task`` with ``clock: virtual`` and the defaults otherwise: the
    blinded hand-matching task, plain KF (``kf``) against the parameters in use (``current``),
    16 movements x ``--trials`` per condition, 7 s at 50 % targets; the simulator of the
@@ -67,7 +69,7 @@ def _job(client: Any, response: Any) -> dict[str, Any]:
 
 
 def run_participant(client: Any, preset: str, seed: int, *, trials: int = 4,
-                    task_seed: int = 0) -> dict[str, Any]:
+                    task_seed: int = 0, stages: tuple[str, ...] = ()) -> dict[str, Any]:
     """Record, train, optimise (applied) and run the task for one participant through the
     API of ``client`` (an ``httpx.Client`` on a running server)."""
     started = time.perf_counter()
@@ -85,8 +87,10 @@ def run_participant(client: Any, preset: str, seed: int, *, trials: int = 4,
     recorded = time.perf_counter()
     decoder = _job(client, client.post(f"/api/sessions/{rec['session']}/decoders",
                                        json={}))["decoder"]
-    optimised = _job(client, client.post(f"/api/decoders/{decoder}/optimize",
-                                         json={"apply": True}))
+    body: dict[str, Any] = {"apply": True}
+    if stages:
+        body["stages"] = list(stages)
+    optimised = _job(client, client.post(f"/api/decoders/{decoder}/optimize", json=body))
     tuned = time.perf_counter()
     answer = client.post("/api/live/task", json={"decoder": decoder, "clock": "virtual",
                                                  "trials": trials, "seed": task_seed})
@@ -103,6 +107,7 @@ def run_participant(client: Any, preset: str, seed: int, *, trials: int = 4,
         "preset": preset, "seed": seed, "session": rec["session"], "decoder": decoder,
         "median_trial": median,
         "thresholds": optimised["thresholds"], "gains": optimised["gains"],
+        "stages": optimised.get("stages"),
         "lag_s": task["result"]["lag_s"],
         "timing_s": {"record": recorded - started, "train_optimise": tuned - recorded,
                      "task": time.perf_counter() - tuned},
@@ -158,7 +163,10 @@ def main() -> None:
                         help="participants first-seed, first-seed + 1, ... (fresh: not the "
                         "calibration seeds 0-5 nor bench/online.py's 1000-1005)")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--stages", default="", help="output stages the optimiser tunes too "
+                        "(comma-separated, e.g. gate)")
     args = parser.parse_args()
+    stages = tuple(s for s in args.stages.split(",") if s)
 
     import httpx
 
@@ -174,7 +182,7 @@ def main() -> None:
                 with serve_in_thread(settings) as running, httpx.Client(
                         base_url=running.url, headers=running.headers, timeout=120) as client:
                     run = run_participant(client, preset, seed, trials=args.trials,
-                                          task_seed=seed)
+                                          task_seed=seed, stages=stages)
             m = run["median_trial"]
             print(f"{preset} {seed}: " + "  ".join(
                 f"{k} {m['kf'][k]:.3f} -> {m['current'][k]:.3f}" for k in METRICS)

@@ -63,13 +63,13 @@ def test_parameters_are_checked():
         dominate(np.zeros((2, 3)), np.ones(2))
 
 
-def test_it_acts_before_the_latch_its_json_key_last():
-    assert registry.names()[-1] == "dominance" and registry.BUILTIN[-1] == "dominance"
+def test_it_acts_before_the_latch_its_json_key_after_the_others():
+    assert registry.names()[-2:] == ("dominance", "gate") and registry.BUILTIN[-2] == "dominance"
     assert registry.names()[:5] == ("latch", "competition", "leak", "lock", "link")
     output = [s.name for s in registry.stages("output")]
-    assert output.index("dominance") < output.index("latch")
-    assert [s.name for s in registry.tunable()] == ["competition", "dominance", "latch"]
-    assert registry.tunable_names() == ("latch", "competition", "dominance")
+    assert output.index("gate") < output.index("dominance") < output.index("latch")
+    assert [s.name for s in registry.tunable()] == ["competition", "gate", "dominance", "latch"]
+    assert registry.tunable_names() == ("latch", "competition", "dominance", "gate")
 
 
 def _stream(d: int = 4, t: int = 60):

@@ -50,6 +50,8 @@ def _decoder_content(decoder_id: str, info: dict[str, Any], model: Decoder,
                    "Q": kf.Q_.tolist()},
         # What the loop steps with, exactly: K_t and (I - K_t H) A until convergence.
         "gains": kf.gains_.tolist(), "transitions": kf.transitions_.tolist(),
+        # The movement gate's classifier, when the decoder has one (the gate stage reads it).
+        **({} if getattr(model, "gate_", None) is None else {"gate": model.gate_.to_dict()}),
     }
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..session import CHANNEL_KINDS, DOF_NAMES, Session
 from .document import Document, checked_stages, finite
+from .gate import REST, MovementGate
 from .kalman import KalmanFilter
 from .lag import estimate_lag
 from .modify import default_parameters, modify, state_bounds
@@ -35,6 +36,25 @@ def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, 
     starts_segment = np.zeros(len(index), dtype=bool)
     starts_segment[np.cumsum([b - a for a, b in segments])[:-1]] = True
     return index, ~starts_segment[1:]
+
+
+def fit_gate(aligned: Session, trials: np.ndarray, index: np.ndarray,
+             channels: np.ndarray) -> MovementGate | None:
+    """The movement gate's classifier (:mod:`.gate`) on the training samples ``index`` of the
+    aligned session: a sample is its trial's movement where the trial's cue moves (the whole
+    window of a trial whose cue never moves: a movement no DOF follows), rest elsewhere. None
+    when the samples hold fewer than two classes."""
+    labels = np.full(aligned.n_samples, REST, dtype=object)
+    movements = aligned.movements()
+    for i in trials:
+        start, stop = aligned.trial_bounds[i]
+        moving = np.any(aligned.kinematics[start:stop] != 0.0, axis=1)
+        labels[start:stop][moving if moving.any() else slice(None)] = movements[i]
+    try:
+        return MovementGate().fit(aligned.features[index][:, channels], labels[index],
+                                  aligned.kinematics[index], aligned.rate_hz)
+    except ValueError:
+        return None
 
 
 def cued_directions(session: Session, trials: np.ndarray) -> np.ndarray:
@@ -63,7 +83,9 @@ class Decoder:
     ``gains_`` (D, 2, the MKF defaults after fit; the optimiser or a clinician changes them),
     ``train_trials_``, ``session_fingerprint_`` (:meth:`Session.fingerprint` of the training
     session; None for files older than it), ``dof_names_``, ``channel_kinds_`` (of all C
-    columns), ``rate_hz_``, ``timings_`` (seconds).
+    columns), ``rate_hz_``, ``timings_`` (seconds), ``gate_`` (the movement gate's
+    :class:`~.gate.MovementGate`; None when the training trials hold one class, or in files
+    older than it).
     """
 
     def __init__(self, channels: int = 48, exclude: Any = ()):
@@ -122,6 +144,8 @@ class Decoder:
         self.kf_ = KalmanFilter().fit(kinematics, features[:, self.channels_], pairs)
         fitted = time.perf_counter()
         self.cued_ = cued_directions(aligned, trials)
+        self.gate_ = fit_gate(aligned, trials, index, self.channels_)
+        gated = time.perf_counter()
         self.thresholds_, self.gains_ = default_parameters(self.cued_)
         self.stages_ = None
         self.train_trials_ = trials
@@ -133,6 +157,7 @@ class Decoder:
             "lag_baseline": lagged - started,
             "selection": selected - lagged,
             "kalman": fitted - selected,
+            "gate": gated - fitted,
         }
         return self
 
@@ -160,6 +185,14 @@ class Decoder:
     def predict(self, features: np.ndarray) -> np.ndarray:
         """(T, C) features -> (T, D) modified output with the current thresholds and gains."""
         return modify(self.decode(features), self.thresholds_, self.gains_)
+
+    def activity(self, features: np.ndarray) -> np.ndarray | None:
+        """(T, C) features -> (T, D, 2) the movement gate's activity (:mod:`.gate`); None
+        without a gate."""
+        self.observations(features)  # checks the shape
+        if getattr(self, "gate_", None) is None:
+            return None
+        return self.gate_.activity(np.asarray(features, dtype=np.float64)[:, self.channels_])
 
     def stepper(self) -> DecoderStepper:
         """Live decoding, one (C,) frame at a time, equal to :meth:`decode` step for step."""
@@ -208,6 +241,7 @@ class Decoder:
             "gains": self.gains_.tolist(),
             "timings_s": dict(self.timings_),
             "session_fingerprint": self.session_fingerprint_,
+            **({} if getattr(self, "gate_", None) is None else {"gate": self.gate_.to_dict()}),
             **({} if getattr(self, "stages_", None) is None else {"stages": self.stages_}),
             "kalman": {"A": kf.A_.tolist(), "W": kf.W_.tolist(), "H": kf.H_.tolist(),
                        "Q": kf.Q_.tolist()},
@@ -263,6 +297,8 @@ class Decoder:
         if fingerprint is not None and not isinstance(fingerprint, str):
             raise ValueError("decoder: session_fingerprint: expected a string")
         decoder.session_fingerprint_ = fingerprint
+        gate = doc.get("gate", None)  # absent in files older than the movement gate
+        decoder.gate_ = None if gate is None else MovementGate.from_dict(gate, k, d)
         kalman = doc.get("kalman")
         if not isinstance(kalman, dict):
             raise ValueError("decoder: kalman: expected an object with A, W, H and Q")  # noqa: TRY004

@@ -50,22 +50,34 @@ class SteppedFilter:
 
 class DecoderStepper:
     """One frame at a time: baseline, selection, clipped Kalman step. ``set_gains`` moves the
-    state bounds for a live gain change."""
+    state bounds for a live gain change. ``inputs`` holds what the output stages read beside
+    the state after the latest step: ``{"activity": (D, 2)}`` with a movement gate, else
+    nothing."""
 
     def __init__(self, decoder: Any):
         self._channels = decoder.channels_
         self._baseline = decoder.baseline_[decoder.channels_]
         self._n_inputs = len(decoder.baseline_)
         self._kalman: KalmanStepper = decoder.kf_.stepper(*state_bounds(decoder.gains_))
+        gate = getattr(decoder, "gate_", None)
+        self._gate = None if gate is None else gate.stepper()
+        self.inputs: dict[str, np.ndarray] = {}
+        self.reset()
 
     def set_gains(self, gains: np.ndarray) -> None:
         self._kalman.set_bounds(*state_bounds(gains))
 
     def reset(self) -> None:
         self._kalman.reset()
+        if self._gate is not None:
+            self._gate.reset()
+            self.inputs = {"activity": self._gate.activity}
 
     def step(self, frame: np.ndarray) -> np.ndarray:
         frame = np.asarray(frame, dtype=np.float64)
         if frame.shape != (self._n_inputs,):
             raise ValueError(f"frame: expected shape ({self._n_inputs},), got {frame.shape}")
-        return self._kalman.step(frame[self._channels] - self._baseline)
+        selected = frame[self._channels]
+        if self._gate is not None:
+            self.inputs = {"activity": self._gate.step(selected)}
+        return self._kalman.step(selected - self._baseline)

@@ -99,6 +99,9 @@ class TrialScorer:
         self.cue_windows = self.aligned.kinematics[self.window_index]
         self.observations = decoder.observations(session.features)
         self._drive = decoder.kf_.drive(self.observations)
+        activity = decoder.activity(session.features)
+        # What output stages read beside the state (the movement gate's activity).
+        self.inputs = {} if activity is None else {"activity": activity}
         self._head = min(len(decoder.kf_.gains_), len(self.observations))
         self._states: dict[bytes, np.ndarray] = {}
 
@@ -198,7 +201,7 @@ class TrialScorer:
         given = {k: v for k, v in {**(stages or {}), **arrays}.items() if v is not None}
         if not given:
             return modify(state, thresholds, gains)
-        return registry.staged_output(state, thresholds, gains, given)
+        return registry.staged_output(state, thresholds, gains, given, self.inputs)
 
     def kf_output(self) -> np.ndarray:
         """(T, D) plain Kalman filter output: state bounded to [-1, 1], unmodified."""

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from ..clock import Clock, RealClock
+from ..decoder import stages as registry
 from .control import LiveParams
 from .pipeline import TickPipeline
 from .safety import FaultCounts, Safety, SafetyConfig
@@ -145,6 +146,8 @@ class LiveLoop:
                 f"expects {self.n_channels}"
             )
         self.clock: Clock = clock or RealClock()
+        stepper = decoder.stepper()
+        self._inputs = dict(getattr(stepper, "inputs", {}))  # what the decoder gives stages
         self._check_params(params)
         self._params = params
         self._director: Director | None = None
@@ -154,7 +157,7 @@ class LiveLoop:
             self.n_channels, self.period, safety, watched=decoder.channels_,
             input_range=None if input_range is None else input_range[decoder.channels_])
         # safety, decoder step, output stages, control, guard (loop thread only)
-        self._pipeline = TickPipeline(decoder.stepper(), self._safety, self.n_dofs, self.period)
+        self._pipeline = TickPipeline(stepper, self._safety, self.n_dofs, self.period)
         self._state = _State(self.n_dofs)
         self._last: Tick | None = None
         self._stop_requested = False
@@ -168,6 +171,7 @@ class LiveLoop:
     def _check_params(self, params: LiveParams) -> None:
         if params.n_dofs != self.n_dofs:
             raise ValueError(f"params: expected {self.n_dofs} DOFs, got {params.n_dofs}")
+        registry.check_inputs(params.stages, self._inputs)  # e.g. the gate's activity
 
     def set_params(self, params: LiveParams) -> None:
         """Swap the live parameters; the next tick uses them (its gains move the state bound)."""

@@ -71,7 +71,8 @@ class TickPipeline:
             self.soft_start = True
         if verdict is Verdict.OK:
             raw = self.stepper.step(frame)
-            output, wanted = self.stages.step(raw, self.command, params, self.dt)
+            output, wanted = self.stages.step(raw, self.command, params, self.dt,
+                                              getattr(self.stepper, "inputs", None))
         elif verdict is Verdict.SILENT or (verdict in BAD_FRAMES and safety.holds()):
             wanted = self.command  # hold: the hand stays still
         else:  # stalled, or bad frames for longer than the hold

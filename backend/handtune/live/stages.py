@@ -39,9 +39,10 @@ class OutputStages:
             ticker.reset()
 
     def step(self, state: np.ndarray, command: np.ndarray, params: LiveParams,
-             dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(output, wanted command) for one tick from the filter ``state`` (D,) and the
-        previous ``command`` (D,)."""
+             dt: float, inputs: dict[str, np.ndarray] | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """(output, wanted command) for one tick from the filter ``state`` (D,), the
+        previous ``command`` (D,) and the decoder's ``inputs`` of this tick (the stepper's)."""
         if not params.staged:
             output = modify(state, params.thresholds, params.gains)
             for stage in registry.stages("output"):
@@ -62,7 +63,8 @@ class OutputStages:
             if ticker is not None:  # every tick: off, it follows the output
                 output = ticker.step(output, values)
             elif stage.is_on(values).any():
-                output = stage.batch(output, values)  # type: ignore[misc]
+                output = stage.batch(output, values,  # type: ignore[misc]
+                                     **registry.stage_inputs(stage, inputs))
         wanted = control_step(command, output, params.velocity, params.top_speed, dt,
                               leaky=params.leaky, latching=params.latching, leak=params.leak)
         return output, registry.staged_command(wanted, arrays)

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from ..decoder import stages as registry
+from ..decoder.gate import MovementGate
 from ..decoder.step import DecoderStepper, SteppedFilter
 from ..live.control import LiveParams
 from ..live.pipeline import TickPipeline
@@ -100,6 +102,7 @@ class UnitDecoder:
     gains_: np.ndarray
     dof_names_: tuple[str, ...]
     rate_hz_: float
+    gate_: MovementGate | None = None
 
     def stepper(self) -> DecoderStepper:
         return DecoderStepper(self)
@@ -136,6 +139,11 @@ class Runtime:
                 0 < rate_hz <= 1e6):
             raise UnitError(f"content.decoder.rate_hz: expected a positive number, got {rate_hz!r}")
         input_range = safety.array("input_range", (c, 2), nullable=True)
+        try:
+            gate = (None if decoder.data.get("gate") is None
+                    else MovementGate.from_dict(decoder.data["gate"], k, d))
+        except ValueError as exc:
+            raise UnitError(f"content.{exc}") from None
         rules = {f.name: safety.get(f.name) for f in dataclasses.fields(SafetyConfig)}
         params = root.sub("parameters")
         try:
@@ -155,11 +163,16 @@ class Runtime:
         # The decoder as LiveLoop sees a stored one; the loop's own objects, built as it
         # builds them.
         self.decoder = UnitDecoder(channels, baseline, input_range, SteppedFilter(gains, transitions),
-                                   self.params.gains, self.dof_names, self.rate_hz)
+                                   self.params.gains, self.dof_names, self.rate_hz, gate)
         self._safety = Safety(c, 1.0 / self.rate_hz, config, watched=channels,
                               input_range=None if input_range is None else input_range[channels])
         self.safety_config = config
-        self._pipeline = TickPipeline(self.decoder.stepper(), self._safety, d, 1.0 / self.rate_hz)
+        stepper = self.decoder.stepper()
+        try:
+            registry.check_inputs(self.params.stages, stepper.inputs)
+        except ValueError as exc:
+            raise UnitError(f"content.parameters: {exc}") from None
+        self._pipeline = TickPipeline(stepper, self._safety, d, 1.0 / self.rate_hz)
         self.raw = np.zeros(d)
         self.output = np.zeros(d)
 

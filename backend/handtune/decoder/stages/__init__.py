@@ -18,11 +18,13 @@ from .registry import (
     Tuning,
     active_dofs,
     chain,
+    check_inputs,
     get,
     modify_varying,
     names,
     off_arrays,
     register,
+    stage_inputs,
     staged_command,
     staged_output,
     staged_thresholds,
@@ -34,14 +36,14 @@ from .registry import (
 from .whole import WholeTerm
 
 # The built-in stages, in the order of their JSON keys (a DOF's object, the stages object);
-# the order they act in is the registry's chain() (dominance acts before the latch).
-BUILTIN = ("latch", "competition", "leak", "lock", "link", "dominance")
+# the order they act in is the registry's chain() (dominance acts before the latch, the movement gate before dominance).
+BUILTIN = ("latch", "competition", "leak", "lock", "link", "dominance", "gate")
 for _name in BUILTIN:
     importlib.import_module(f"{__name__}.{_name}")
 
 __all__ = [
     "BUILTIN", "WHERE", "DofContext", "OutputTerm", "Stage", "Term", "Ticker", "Tuning", "WholeTerm",
-    "active_dofs", "chain", "get",
-    "modify_varying", "names", "off_arrays", "register", "staged_command", "staged_output",
-    "staged_thresholds", "stages", "tunable", "tunable_names", "unregister",
+    "active_dofs", "chain", "check_inputs", "get",
+    "modify_varying", "names", "off_arrays", "register", "stage_inputs", "staged_command",
+    "staged_output", "staged_thresholds", "stages", "tunable", "tunable_names", "unregister",
 ]

@@ -94,6 +94,9 @@ class Stage:
     check_set: Callable[[Sequence[Any], Sequence[str]], tuple[int, str] | None] | None = None
     validate: Callable[[np.ndarray], None] | None = None  # a (D,) array's own check
     before: str | None = None  # chain order: runs just before this stage of its place
+    # What its batch and ticker read beside the stream and values, by keyword, from the
+    # decoder's per-sample inputs (e.g. ``"activity"``: the movement gate's, (..., D, 2)).
+    inputs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.where not in WHERE:
@@ -291,10 +294,37 @@ def modify_varying(x: np.ndarray, thresholds: np.ndarray, gains: np.ndarray) -> 
     return np.clip(y, -1.0, 1.0)
 
 
+def stage_inputs(stage: Stage, inputs: Mapping[str, np.ndarray] | None,
+                 length: int | None = None) -> dict[str, np.ndarray]:
+    """The keywords a stage that is on reads from the decoder's ``inputs`` (the first
+    ``length`` samples of each); a ValueError naming what is missing when the decoder has
+    none (say, a decoder file older than its movement gate)."""
+    out = {}
+    for name in stage.inputs:
+        value = (inputs or {}).get(name)
+        if value is None:
+            raise ValueError(f"{stage.name}: this decoder has no {name} to act on (retrain "
+                             f"it to use the {stage.label})")
+        out[name] = value if length is None else value[:length]
+    return out
+
+
+def check_inputs(arrays: Mapping[str, np.ndarray] | None,
+                 inputs: Mapping[str, np.ndarray] | None) -> None:
+    """ValueError when a stage on in ``arrays`` reads an input ``inputs`` lacks (before a
+    loop runs it, rather than at a tick)."""
+    for stage in stages():
+        values = (arrays or {}).get(stage.name)
+        if stage.inputs and values is not None and stage.is_on(values).any():
+            stage_inputs(stage, inputs)
+
+
 def staged_output(state: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
-                  arrays: Mapping[str, np.ndarray] | None) -> np.ndarray:
+                  arrays: Mapping[str, np.ndarray] | None,
+                  inputs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
     """The (T, D) modified output with the stages of ``arrays`` (name -> (D,); a name
-    absent: off): the thresholds stages, ``modify``, then the output stages."""
+    absent: off): the thresholds stages, ``modify``, then the output stages; ``inputs`` the
+    decoder's per-sample inputs a stage reads (:attr:`Stage.inputs`; (T' >= T, ...) each)."""
     arrays = arrays or {}
     varying = staged_thresholds(state, thresholds, gains, arrays)
     y = modify(state, thresholds, gains) if varying is None else modify_varying(
@@ -302,7 +332,7 @@ def staged_output(state: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
     for stage in stages("output"):
         values = arrays.get(stage.name)
         if values is not None and stage.is_on(values).any():
-            y = stage.batch(y, values)  # type: ignore[misc]
+            y = stage.batch(y, values, **stage_inputs(stage, inputs, len(y)))  # type: ignore[misc]
     return y
 
 
@@ -363,8 +393,8 @@ class DofContext:
 
     def output(self) -> np.ndarray:
         """(T,) the DOF's output with the stages tuned so far."""
-        return staged_output(self.states(), self.thresholds, self.gains, self.arrays())[
-            :, self.d]
+        return staged_output(self.states(), self.thresholds, self.gains, self.arrays(),
+                             getattr(self.scorer, "inputs", None))[:, self.d]
 
     def term(self, out: np.ndarray) -> float:
         """The DOF's objective term of its (T' >= last scored sample,) output stream."""

@@ -26,7 +26,8 @@ class WholeTerm:
         before = {s.name: arrays[s.name] for s in upstream if s.name in arrays}
         end = int(context.scorer.bounds[:, 1].max())
         self._y = staged_output(context.states()[:end], context.thresholds, context.gains,
-                                before)[context.scorer.window_index]
+                                before, getattr(context.scorer, "inputs", None))[
+            context.scorer.window_index]
         stage = get(name)
         self._values = np.array(arrays.get(name, np.full(len(context.gains), stage.fill)),
                                 dtype=np.float64)
