@@ -105,6 +105,22 @@ def main() -> None:
         stepper.step(frame)
         latencies[i] = time.perf_counter() - started
 
+    # The whole decoder's stepper (baseline, selection, Kalman step) with and without the
+    # movement gate's classifier, and the gate's batch activity.
+    def step_all(decoder: Decoder) -> np.ndarray:
+        stepper, out = decoder.stepper(), np.empty(len(session.features))
+        for i, frame in enumerate(session.features):
+            started = time.perf_counter()
+            stepper.step(frame)
+            out[i] = time.perf_counter() - started
+        return out
+
+    gated_steps = step_all(fitted)
+    gate, fitted.gate_ = fitted.gate_, None
+    plain_steps = step_all(fitted)
+    fitted.gate_ = gate
+    t_activity, _ = best_of(lambda: fitted.activity(session.features), repeat=3)
+
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")
         from Neural_Decoding.decoders import KalmanFilterDecoder
@@ -138,14 +154,19 @@ def main() -> None:
     print(f"Decoder.fit (train half):   {t_train * 1000:8.1f} ms  (target <= 300; best of 5)")
     print(f"  lag search alone:         {t_lag * 1000:8.1f} ms  (lag {lag} samples)")
     print(f"  lag + baseline (timings_): {timings['lag_baseline'] * 1000:7.1f} ms, selection "
-          f"{timings['selection'] * 1000:.1f} ms, Kalman {timings['kalman'] * 1000:.1f} ms "
-          "(one run)")
+          f"{timings['selection'] * 1000:.1f} ms, Kalman {timings['kalman'] * 1000:.1f} ms, "
+          f"movement gate {timings['gate'] * 1000:.1f} ms (one run)")
     print(f"selection 720 -> 48:        {t_select * 1000:8.1f} ms  (all trials)")
     print(f"KF fit (48 ch, with gains): {t_fit * 1000:8.1f} ms  ({len(kf.gains_)} gain steps)")
     print(f"selection + fit:            {(t_select + t_fit) * 1000:8.1f} ms  (target <= 1000)")
     print(f"batch decode per 10k:       {t_decode * per_10k * 1000:8.1f} ms  (target <= 50)")
     print(f"stepper latency:            mean {latencies.mean() * 1e6:.1f} us, "
           f"p99 {np.percentile(latencies, 99) * 1e6:.1f} us  (target <= 50)")
+    print(f"decoder stepper:            mean {plain_steps.mean() * 1e6:.1f} us without the "
+          f"gate, {gated_steps.mean() * 1e6:.1f} us with it ({gated_steps.mean() / plain_steps.mean():.2f}x; "
+          f"p99 {np.percentile(gated_steps, 99) * 1e6:.1f} us)")
+    print(f"gate activity per 10k:      {t_activity * 1e4 / len(session.features) * 1000:8.1f} ms "
+          f"({len(gate.classes_)} classes)")
     print(f"numba kernels:              import {import_s * 1000:.0f} ms, compile "
           f"{compile_s * 1000:.0f} ms (first run on a machine), load from the cache "
           f"{load_s * 1000:.0f} ms (every later process)")
