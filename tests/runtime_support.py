@@ -17,7 +17,8 @@ REASON = "tuned in clinic for home use"
 
 def tuned_dofs(current) -> list[dict]:
     """The current set with thresholds and gains moved and, on the first five DOFs, velocity,
-    leaky and latching control, the latch, competition, a lock and a link."""
+    leaky and latching control, the latch, competition, the movement gate, a lock and a
+    link."""
     dofs = [d.to_dict() for d in current.dofs]
     names = [d["name"] for d in dofs]
     for i, d in enumerate(dofs):
@@ -28,6 +29,7 @@ def tuned_dofs(current) -> list[dict]:
     dofs[1]["mode"], dofs[1]["leak"] = "leaky", 2.0
     dofs[2]["mode"], dofs[2]["latch"] = "latching", 40.0
     dofs[3]["competition"], dofs[3]["latch"] = 0.5, 200.0
+    dofs[0]["gate"], dofs[3]["gate"] = 0.3, 0.6
     if len(dofs) > 5:
         dofs[4]["lock"] = 0.25
         dofs[5]["link"] = names[3]

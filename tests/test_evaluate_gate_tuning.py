@@ -117,6 +117,27 @@ def test_the_api_patches_and_describes_the_gate(tmp_path):
         assert [d["gate"] for d in c.get(base).json()["dofs"]][1] == 0.3
         r = c.patch(f"{base}/{dof}", json={"gate": 1.5})
         assert r.status_code == 422 and "gate" in r.text
+        # A decoder file older than the gate: it imports, and refuses the gate at its field
+        # before anything is stored (the live loop would have nothing to run it on).
+        doc = c.get(f"/api/decoders/{did}/export").json()
+        assert isinstance(doc["gate"]["weights"], list)
+        broken = {**doc, "gate": {**doc["gate"], "scale": [0.0] * len(doc["gate"]["scale"])}}
+        r = c.post("/api/decoders/import", json=broken)
+        assert r.status_code == 422 and "gate.scale" in r.text, r.text
+        older = {k: v for k, v in doc.items() if k != "gate"}
+        r = c.post("/api/decoders/import", json=older)  # its parameters switch the gate on
+        assert r.status_code == 422 and "dofs[1].gate" in r.text, r.text
+        for d in older["params"]["dofs"]:
+            d["gate"] = 0.0
+        r = c.post("/api/decoders/import", json=older)
+        assert r.status_code == 201, r.text
+        old = f"/api/decoders/{r.json()['id']}/params"
+        version = c.get(old).json()["version"]
+        r = c.patch(f"{old}/{dof}", json={"gate": 0.3})
+        assert r.status_code == 422, r.text
+        assert "dofs[1].gate" in r.text and "no activity" in r.text
+        assert c.get(old).json()["version"] == version  # nothing stored
+        assert c.patch(f"{old}/{dof}", json={"threshold": {"pos": 0.3}}).status_code == 200
 
 
 @pytest.mark.realdata

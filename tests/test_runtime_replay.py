@@ -158,6 +158,22 @@ def test_unit_carries_what_the_loop_steps_with(unit):
         assert np.array_equal(getattr(runtime.params, name), getattr(params, name)), name
     assert np.array_equal(runtime.params.latch, params.latch, equal_nan=True)
     assert np.array_equal(runtime.params.lock, params.lock, equal_nan=True)
+    assert np.array_equal(runtime.params.gate, params.gate) and params.gate.any()
+    assert content["decoder"]["gate"] == decoder.gate_.to_dict()
+
+
+def test_a_unit_whose_gate_has_no_classifier_is_refused(unit):
+    path, _, _, _, _ = unit
+    from handtune.runtime.unit import UnitError
+
+    content = json.loads(path.read_bytes())["content"]
+    del content["decoder"]["gate"]
+    with pytest.raises(UnitError, match="content.parameters: gate: this decoder has no activity"):
+        Runtime(content)
+    content = json.loads(path.read_bytes())["content"]
+    content["decoder"]["gate"]["bias"] = "x"
+    with pytest.raises(UnitError, match="gate.bias"):
+        Runtime(content)
 
 
 def test_the_runtime_process_loop_equals_the_live_loop(unit):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -387,3 +387,13 @@ def defaults_for(decoder: Decoder) -> ParamSet:
     thresholds, gains = default_parameters(decoder.cued_)
     enabled = np.asarray(decoder.cued_, dtype=bool).any(axis=1)
     return from_arrays(1, decoder.dof_names_, thresholds, gains, enabled=enabled)
+
+
+def require_inputs(params: ParamSet, provided: Collection[str]) -> None:
+    """ParamsError at the field of the first stage on in ``params`` that reads an input the
+    decoder does not provide (``provided``: its stepper's; the movement gate of a decoder
+    file older than it)."""
+    missing = registry.missing_input(params.stage_arrays(), provided)
+    if missing is not None:
+        stage, d, name = missing
+        raise ParamsError(f"dofs[{d}].{stage.name}", registry.no_input(stage, name))

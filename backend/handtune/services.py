@@ -16,6 +16,7 @@ import numpy as np
 
 from .decoder import Decoder
 from .decoder import stages as registry
+from .decoder.step import provided_inputs
 from .errors import Refused
 from .params import (
     ParamsError,
@@ -24,6 +25,7 @@ from .params import (
     diff,
     from_arrays,
     params_from_dicts,
+    require_inputs,
     with_arrays,
 )
 
@@ -248,6 +250,7 @@ def parse_decoder_document(data: Any) -> tuple[Decoder, ParamSet]:
             params = params_from_dicts(1, given["dofs"], names)
         else:
             params = from_arrays(1, names, decoder.thresholds_, decoder.gains_)
+        require_inputs(params, provided_inputs(decoder))  # e.g. a gate without its classifier
     except ParamsError as exc:
         raise Refused(422, f"decoder: params: {exc}") from None
     return decoder, params

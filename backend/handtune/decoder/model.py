@@ -50,11 +50,10 @@ def fit_gate(aligned: Session, trials: np.ndarray, index: np.ndarray,
         start, stop = aligned.trial_bounds[i]
         moving = np.any(aligned.kinematics[start:stop] != 0.0, axis=1)
         labels[start:stop][moving if moving.any() else slice(None)] = movements[i]
-    try:
-        return MovementGate().fit(aligned.features[index][:, channels], labels[index],
-                                  aligned.kinematics[index], aligned.rate_hz)
-    except ValueError:
+    if len(set(labels[index].tolist())) < 2:
         return None
+    return MovementGate().fit(aligned.features[index][:, channels], labels[index],
+                              aligned.kinematics[index], aligned.rate_hz)
 
 
 def cued_directions(session: Session, trials: np.ndarray) -> np.ndarray:

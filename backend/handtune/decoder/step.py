@@ -48,6 +48,12 @@ class SteppedFilter:
         return KalmanStepper(self, lower, upper)  # type: ignore[arg-type]  # duck: gains_, transitions_
 
 
+def provided_inputs(decoder: Any) -> tuple[str, ...]:
+    """The names of what a decoder gives the output stages beside its state
+    (:attr:`~handtune.decoder.stages.Stage.inputs`): ``"activity"`` with a movement gate."""
+    return ("activity",) if getattr(decoder, "gate_", None) is not None else ()
+
+
 class DecoderStepper:
     """One frame at a time: baseline, selection, clipped Kalman step. ``set_gains`` moves the
     state bounds for a live gain change. ``inputs`` holds what the output stages read beside

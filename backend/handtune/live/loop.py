@@ -27,6 +27,7 @@ import numpy as np
 
 from ..clock import Clock, RealClock
 from ..decoder import stages as registry
+from ..decoder.step import provided_inputs
 from .control import LiveParams
 from .pipeline import TickPipeline
 from .safety import FaultCounts, Safety, SafetyConfig
@@ -146,8 +147,7 @@ class LiveLoop:
                 f"expects {self.n_channels}"
             )
         self.clock: Clock = clock or RealClock()
-        stepper = decoder.stepper()
-        self._inputs = dict(getattr(stepper, "inputs", {}))  # what the decoder gives stages
+        self._inputs = provided_inputs(decoder)  # what the decoder gives its stages
         self._check_params(params)
         self._params = params
         self._director: Director | None = None
@@ -157,7 +157,7 @@ class LiveLoop:
             self.n_channels, self.period, safety, watched=decoder.channels_,
             input_range=None if input_range is None else input_range[decoder.channels_])
         # safety, decoder step, output stages, control, guard (loop thread only)
-        self._pipeline = TickPipeline(stepper, self._safety, self.n_dofs, self.period)
+        self._pipeline = TickPipeline(decoder.stepper(), self._safety, self.n_dofs, self.period)
         self._state = _State(self.n_dofs)
         self._last: Tick | None = None
         self._stop_requested = False

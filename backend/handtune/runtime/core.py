@@ -21,7 +21,7 @@ import numpy as np
 
 from ..decoder import stages as registry
 from ..decoder.gate import MovementGate
-from ..decoder.step import DecoderStepper, SteppedFilter
+from ..decoder.step import DecoderStepper, SteppedFilter, provided_inputs
 from ..live.control import LiveParams
 from ..live.pipeline import TickPipeline
 from ..live.safety import FaultCounts, Safety, SafetyConfig
@@ -167,12 +167,11 @@ class Runtime:
         self._safety = Safety(c, 1.0 / self.rate_hz, config, watched=channels,
                               input_range=None if input_range is None else input_range[channels])
         self.safety_config = config
-        stepper = self.decoder.stepper()
         try:
-            registry.check_inputs(self.params.stages, stepper.inputs)
+            registry.check_inputs(self.params.stages, provided_inputs(self.decoder))
         except ValueError as exc:
             raise UnitError(f"content.parameters: {exc}") from None
-        self._pipeline = TickPipeline(stepper, self._safety, d, 1.0 / self.rate_hz)
+        self._pipeline = TickPipeline(self.decoder.stepper(), self._safety, d, 1.0 / self.rate_hz)
         self.raw = np.zeros(d)
         self.output = np.zeros(d)
 

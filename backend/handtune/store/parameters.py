@@ -12,10 +12,10 @@ from __future__ import annotations
 import json
 import logging
 import sqlite3
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any
 
-from ..params import ParamSet, diff, params_from_dicts
+from ..params import ParamSet, diff, params_from_dicts, require_inputs
 from .audit import SOURCES, AuditLog
 from .db import Database, dumps, utc_now
 from .errors import NotFound, StaleVersion
@@ -70,12 +70,15 @@ class ParameterRepository:
         self, decoder_id: str, change: Callable[[ParamSet], ParamSet], *,
         expected_version: int | None = None, actor: str, source: str, reason: str | None = None,
         user: str | None = None, note: str | None = None,
+        provided: Collection[str] | None = None,
     ) -> tuple[ParamSet, list[tuple[str, Any, Any]]]:
         """Read-modify-write of the current parameters in one immediate transaction.
 
         ``change(current)`` returns the new set (its version is ignored). When nothing differs,
         no version and no audit row are written. Every changed leaf gets an audit row naming
         the signed-in account ``user`` and the client's ``note`` (docs/security.md).
+        ``provided``: the inputs the decoder gives its output stages (its stepper's); a set
+        that switches on a stage reading another is refused (ParamsError at its field).
 
         Returns:
             (the resulting current set, the list of (path, old, new) changes).
@@ -93,6 +96,8 @@ class ParameterRepository:
             if expected_version is not None and expected_version != current.version:
                 raise StaleVersion(decoder_id, expected_version, current.version)
             proposed = change(current)
+            if provided is not None:
+                require_inputs(proposed, provided)
             if proposed.names != current.names:
                 raise ValueError("params: the DOFs of a decoder cannot change")
             changes = diff(current, proposed)

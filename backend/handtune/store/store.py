@@ -19,7 +19,11 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
+from typing import Any
 
+from ..decoder.step import provided_inputs
+from ..params import ParamSet
 from .audit import AuditLog
 from .datadir import open_database
 from .decoders import DecoderRepository
@@ -88,7 +92,6 @@ class Store:
         self.delete_decoder = self.decoders.delete
 
         self.params = self.parameters.get
-        self.update_params = self.parameters.update
         self.history = self.parameters.history
 
         self.audit = self.audit_log.rows
@@ -120,6 +123,14 @@ class Store:
             log.error("audit trail FAILED verification, parameter changes are locked until an "
                       "admin acknowledges (POST /api/audit/acknowledge): %s",
                       "; ".join(p["what"] for p in state["problems"][:10]))
+
+    def update_params(self, decoder_id: str, change: Callable[[ParamSet], ParamSet],
+                      **kw: Any) -> tuple[ParamSet, list[tuple[str, Any, Any]]]:
+        """:meth:`ParameterRepository.update`, refusing a set that switches on a stage the
+        decoder cannot run (the movement gate of a decoder file older than it): what the
+        decoder provides is read before the write transaction (its model is cached)."""
+        provided = provided_inputs(self.decoder_model(decoder_id))
+        return self.parameters.update(decoder_id, change, provided=provided, **kw)
 
     def counts(self) -> dict[str, int]:
         """Numbers of sessions, decoders and unfinished jobs."""

@@ -8,26 +8,29 @@ from __future__ import annotations
 
 import importlib
 
-from .registry import (
-    WHERE,
-    DofContext,
-    OutputTerm,
-    Stage,
-    Term,
-    Ticker,
-    Tuning,
+from .batch import (
     active_dofs,
-    chain,
     check_inputs,
-    get,
+    missing_input,
     modify_varying,
-    names,
-    off_arrays,
-    register,
+    no_input,
     stage_inputs,
     staged_command,
     staged_output,
     staged_thresholds,
+)
+from .context import DofContext, OutputTerm
+from .registry import (
+    WHERE,
+    Stage,
+    Term,
+    Ticker,
+    Tuning,
+    chain,
+    get,
+    names,
+    off_arrays,
+    register,
     stages,
     tunable,
     tunable_names,
@@ -36,14 +39,38 @@ from .registry import (
 from .whole import WholeTerm
 
 # The built-in stages, in the order of their JSON keys (a DOF's object, the stages object);
-# the order they act in is the registry's chain() (dominance acts before the latch, the movement gate before dominance).
+# the order they act in is the registry's chain() (dominance acts before the latch, the
+# movement gate before dominance).
 BUILTIN = ("latch", "competition", "leak", "lock", "link", "dominance", "gate")
 for _name in BUILTIN:
     importlib.import_module(f"{__name__}.{_name}")
 
 __all__ = [
-    "BUILTIN", "WHERE", "DofContext", "OutputTerm", "Stage", "Term", "Ticker", "Tuning", "WholeTerm",
-    "active_dofs", "chain", "check_inputs", "get",
-    "modify_varying", "names", "off_arrays", "register", "stage_inputs", "staged_command",
-    "staged_output", "staged_thresholds", "stages", "tunable", "tunable_names", "unregister",
+    "BUILTIN",
+    "WHERE",
+    "DofContext",
+    "OutputTerm",
+    "Stage",
+    "Term",
+    "Ticker",
+    "Tuning",
+    "WholeTerm",
+    "active_dofs",
+    "chain",
+    "check_inputs",
+    "get",
+    "missing_input",
+    "modify_varying",
+    "names",
+    "no_input",
+    "off_arrays",
+    "register",
+    "stage_inputs",
+    "staged_command",
+    "staged_output",
+    "staged_thresholds",
+    "stages",
+    "tunable",
+    "tunable_names",
+    "unregister",
 ]

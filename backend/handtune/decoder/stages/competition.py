@@ -11,7 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..modify import modify
-from .registry import DofContext, Stage, Tuning, active_dofs, modify_varying, register
+from .batch import active_dofs, modify_varying
+from .context import DofContext
+from .registry import Stage, Tuning, register
 
 COMPETING_THRESHOLD_MAX = 0.95  # a competing threshold never goes beyond this (t < 1 needed)
 COMPETITION_MAX = 2.0

@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .registry import DofContext, Stage, Tuning, register
+from .context import DofContext
+from .registry import Stage, Tuning, register
 from .whole import WholeTerm
 
 DOMINANCE_MAX = 32.0  # p beyond this is a hard winner-take-all to within 3 % (0.9^32)

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .registry import DofContext, OutputTerm, Stage, Tuning, register
+from .context import DofContext, OutputTerm
+from .registry import Stage, Tuning, register
 
 GATE_MAX = 1.0
 GATE_BOUNDS = (0.0, GATE_MAX)  # the optimiser's search interval
@@ -51,13 +52,10 @@ def _term(context: DofContext) -> OutputTerm | None:
     if activity is None:  # a decoder without a gate: nothing to tune
         return None
     end = int(context.scorer.bounds[:, 1].max())
-    own = activity[:end, context.d]
+    own = activity[:end, context.d, None]  # (T, 1, 2): this DOF as a one-DOF stream
 
     def transform(y: np.ndarray, s: float) -> np.ndarray:
-        if s <= 0.0:
-            return y
-        belief = np.where(y >= 0.0, own[:, 0], own[:, 1])
-        return y * np.minimum(1.0, belief / s)
+        return gate(y[:, None], np.array([s]), own)[:, 0]
 
     return OutputTerm(context, transform)
 

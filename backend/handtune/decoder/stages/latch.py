@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .registry import DofContext, OutputTerm, Stage, Tuning, register
+from .context import DofContext, OutputTerm
+from .registry import Stage, Tuning, register
 
 LATCH_MAX = 1e6  # C above this is indistinguishable from no latch (|Δ| >= 0.001 passes)
 LATCH_LOG_BOUNDS = (0.0, 4.0)  # the optimiser's search interval, log10 of C

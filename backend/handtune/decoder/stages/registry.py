@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Protocol
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from ..modify import modify
+if TYPE_CHECKING:
+    from .context import DofContext
 
 WHERE = ("thresholds", "output", "command", "mode")  # chain order
 
@@ -266,162 +267,3 @@ def tunable_names() -> tuple[str, ...]:
 def off_arrays(n_dofs: int) -> dict[str, np.ndarray]:
     """Every stage's (D,) array, all off."""
     return {s.name: np.full(n_dofs, s.fill, dtype=s.dtype) for s in _REGISTRY.values()}
-
-
-# -- the batch chain (offline scoring, the optimiser) -------------------------------------------
-def staged_thresholds(x: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
-                      arrays: Mapping[str, np.ndarray]) -> np.ndarray | None:
-    """The thresholds after the ``"thresholds"`` stages on in ``arrays``, (..., D, 2); None
-    when none is on (the thresholds stay (D, 2))."""
-    out = None
-    for stage in stages("thresholds"):
-        values = arrays.get(stage.name)
-        if values is None or not stage.is_on(values).any():
-            continue
-        out = stage.batch(x, thresholds if out is None else out, gains, values)  # type: ignore[misc]
-    return out
-
-
-def modify_varying(x: np.ndarray, thresholds: np.ndarray, gains: np.ndarray) -> np.ndarray:
-    """``modify`` with thresholds that vary by sample: ``x`` (..., D), ``thresholds``
-    (..., D, 2), ``gains`` (D, 2). Same formula, same operations."""
-    x = np.asarray(x, dtype=np.float64)
-    gains = np.asarray(gains, dtype=np.float64)
-    t_pos, t_neg = thresholds[..., 0], thresholds[..., 1]
-    positive = (x * gains[:, 0] - t_pos) / (1.0 - t_pos)
-    negative = (x * gains[:, 1] + t_neg) / (1.0 - t_neg)
-    y = np.where(x >= 0.0, np.maximum(positive, 0.0), np.minimum(negative, 0.0))
-    return np.clip(y, -1.0, 1.0)
-
-
-def stage_inputs(stage: Stage, inputs: Mapping[str, np.ndarray] | None,
-                 length: int | None = None) -> dict[str, np.ndarray]:
-    """The keywords a stage that is on reads from the decoder's ``inputs`` (the first
-    ``length`` samples of each); a ValueError naming what is missing when the decoder has
-    none (say, a decoder file older than its movement gate)."""
-    out = {}
-    for name in stage.inputs:
-        value = (inputs or {}).get(name)
-        if value is None:
-            raise ValueError(f"{stage.name}: this decoder has no {name} to act on (retrain "
-                             f"it to use the {stage.label})")
-        out[name] = value if length is None else value[:length]
-    return out
-
-
-def check_inputs(arrays: Mapping[str, np.ndarray] | None,
-                 inputs: Mapping[str, np.ndarray] | None) -> None:
-    """ValueError when a stage on in ``arrays`` reads an input ``inputs`` lacks (before a
-    loop runs it, rather than at a tick)."""
-    for stage in stages():
-        values = (arrays or {}).get(stage.name)
-        if stage.inputs and values is not None and stage.is_on(values).any():
-            stage_inputs(stage, inputs)
-
-
-def staged_output(state: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
-                  arrays: Mapping[str, np.ndarray] | None,
-                  inputs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
-    """The (T, D) modified output with the stages of ``arrays`` (name -> (D,); a name
-    absent: off): the thresholds stages, ``modify``, then the output stages; ``inputs`` the
-    decoder's per-sample inputs a stage reads (:attr:`Stage.inputs`; (T' >= T, ...) each)."""
-    arrays = arrays or {}
-    varying = staged_thresholds(state, thresholds, gains, arrays)
-    y = modify(state, thresholds, gains) if varying is None else modify_varying(
-        state, varying, gains)
-    for stage in stages("output"):
-        values = arrays.get(stage.name)
-        if values is not None and stage.is_on(values).any():
-            y = stage.batch(y, values, **stage_inputs(stage, inputs, len(y)))  # type: ignore[misc]
-    return y
-
-
-def staged_command(command: np.ndarray, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-    """The command (..., D) after the ``"command"`` stages."""
-    out = np.array(command, dtype=np.float64)
-    for stage in stages("command"):
-        values = arrays.get(stage.name)
-        if values is not None and stage.is_on(values).any():
-            out = stage.batch(out, values)  # type: ignore[misc]
-    return out
-
-
-def active_dofs(gains: np.ndarray) -> np.ndarray:
-    """(D,) bool: DOFs with a non-zero gain in some direction (a disabled DOF is inactive)."""
-    return np.any(np.asarray(gains, dtype=np.float64) > 0.0, axis=-1)
-
-
-# -- tuning context ---------------------------------------------------------------------------
-@dataclasses.dataclass
-class DofContext:
-    """What a stage's tuning term sees for DOF ``d``: ``x`` (T,) its state with its tuned
-    gains, ``reference`` (T, D) the others' (the latest full decode), the parameters,
-    ``coefficients`` its objective column, the scorer (duck-typed: the evaluate layer's
-    TrialScorer), and ``values`` the DOF's stage values tuned so far (name -> value).
-    For a stage that couples the DOFs (``Tuning.sweeps``): ``objective`` the whole
-    objective's (N, D) coefficients and ``stage_arrays`` every stage's (D,) values so far
-    on every DOF (``values`` then overrides DOF d's)."""
-
-    scorer: Any
-    d: int
-    x: np.ndarray
-    reference: np.ndarray
-    thresholds: np.ndarray
-    gains: np.ndarray
-    coefficients: np.ndarray
-    values: dict[str, float] = dataclasses.field(default_factory=dict)
-    objective: np.ndarray | None = None
-    stage_arrays: Mapping[str, np.ndarray] | None = None
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The tuned-so-far values as (D,) arrays (off on the other DOFs, unless
-        ``stage_arrays`` gives theirs)."""
-        n = self.reference.shape[1]
-        out = {k: np.array(v) for k, v in (self.stage_arrays or {}).items()}
-        for name, value in self.values.items():
-            stage = get(name)
-            array = out.get(name)
-            if array is None:
-                array = out[name] = np.full(n, stage.fill, dtype=stage.dtype)
-            array[self.d] = value
-        return out
-
-    def states(self) -> np.ndarray:
-        states = np.array(self.reference, dtype=np.float64)
-        states[:, self.d] = self.x
-        return states
-
-    def output(self) -> np.ndarray:
-        """(T,) the DOF's output with the stages tuned so far."""
-        return staged_output(self.states(), self.thresholds, self.gains, self.arrays(),
-                             getattr(self.scorer, "inputs", None))[:, self.d]
-
-    def term(self, out: np.ndarray) -> float:
-        """The DOF's objective term of its (T' >= last scored sample,) output stream."""
-        scorer = self.scorer
-        err = out[scorer.window_index] - scorer.cue_windows[:, self.d]
-        sums = np.bincount(scorer.window_trial, err * err, len(scorer.trials))
-        return float(self.coefficients @ scorer.column_rmse_from_sums(sums))
-
-
-class OutputTerm:
-    """The term of a stage acting on the DOF's output stream: ``transform(y, v)`` of the
-    output so far, run up to the last scored sample; values seen are cached (the search asks
-    its best again)."""
-
-    def __init__(self, context: DofContext, transform: Callable[[np.ndarray, float],
-                                                                np.ndarray]):
-        end = int(context.scorer.bounds[:, 1].max())
-        self._y = context.output()[:end]
-        self._context, self._transform = context, transform
-        self._seen: dict[float, float] = {}
-
-    def off(self) -> float:
-        return self._context.term(self._y)
-
-    def __call__(self, v: float) -> float:
-        v = float(v)
-        if v not in self._seen:
-            self._seen[v] = self._context.term(self._transform(self._y, v))
-        return self._seen[v]
-

@@ -7,7 +7,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .registry import DofContext, chain, get, staged_output
+from .batch import staged_output
+from .context import DofContext
+from .registry import chain, get
 
 
 class WholeTerm:
