@@ -27,7 +27,8 @@ FLAT = {
                  "delete_session": "delete"},
     "decoders": {"add_decoder": "add", "list_decoders": "all", "get_decoder": "get",
                  "decoder_path": "path", "decoder_model": "model", "delete_decoder": "delete"},
-    "parameters": {"params": "get", "update_params": "update", "history": "history"},
+    # update_params is the store's own: it checks the decoder's stage inputs, then updates.
+    "parameters": {"params": "get", "history": "history"},
     "audit_log": {"audit": "rows", "verify_audit": "verify"},
     "jobs": {"create_job": "create", "update_job": "update", "finish_job": "finish",
              "fail_job": "fail", "get_job": "get", "list_jobs": "all"},
