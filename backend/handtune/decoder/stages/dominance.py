@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from .context import DofContext
-from .registry import Stage, Tuning, register
+from .registry import Stage, Tuning, halving, register
 from .whole import WholeTerm
 
 DOMINANCE_MAX = 32.0  # p beyond this is a hard winner-take-all to within 3 % (0.9^32)
@@ -53,17 +53,12 @@ def _term(context: DofContext) -> WholeTerm:
     return WholeTerm(context, "dominance", dominate)
 
 
-def _back_off(p: float) -> float:
-    half = 0.5 * float(p)
-    return half if half >= DOMINANCE_FLOOR else 0.0
-
-
 STAGE = register(Stage(
     name="dominance", label="DOF dominance", where="output", before="latch",
     description=(f"DOF dominance p in [0, {DOMINANCE_MAX:g}]: out = y·(|y|/max|y_j|)^p, "
                  "the leading DOF unchanged; 0: off"),
     default=0.0, minimum=0.0, maximum=DOMINANCE_MAX, heading="dominate",
     batch=dominate,
-    tuning=Tuning(bounds=DOMINANCE_BOUNDS, start=0.0, term=_term, back_off=_back_off,
+    tuning=Tuning(bounds=DOMINANCE_BOUNDS, start=0.0, term=_term, back_off=halving(DOMINANCE_FLOOR),
                   sweeps=DOMINANCE_SWEEPS),
 ))

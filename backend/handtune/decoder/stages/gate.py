@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .context import DofContext, OutputTerm
-from .registry import Stage, Tuning, register
+from .registry import Stage, Tuning, halving, register
 
 GATE_MAX = 1.0
 GATE_BOUNDS = (0.0, GATE_MAX)  # the optimiser's search interval
@@ -60,16 +60,11 @@ def _term(context: DofContext) -> OutputTerm | None:
     return OutputTerm(context, transform)
 
 
-def _back_off(s: float) -> float:
-    half = 0.5 * float(s)
-    return half if half >= GATE_FLOOR else 0.0
-
-
 STAGE = register(Stage(
     name="gate", label="movement gate", where="output", before="dominance",
     description=(f"movement gate s in [0, {GATE_MAX:g}]: out = y·min(1, a/s), a the "
                  "classifier's belief in a movement of y's direction; 0: off"),
     default=0.0, minimum=0.0, maximum=GATE_MAX, heading="gate",
     batch=gate, inputs=("activity",),
-    tuning=Tuning(bounds=GATE_BOUNDS, start=0.0, term=_term, back_off=_back_off),
+    tuning=Tuning(bounds=GATE_BOUNDS, start=0.0, term=_term, back_off=halving(GATE_FLOOR)),
 ))

@@ -63,6 +63,15 @@ class Tuning:
     sweeps: int = 0
 
 
+def halving(floor: float) -> Callable[[float], float]:
+    """A ``Tuning.back_off`` that halves the value, and switches it off (0) once half of it
+    would fall below ``floor``."""
+    def back_off(value: float) -> float:
+        half = 0.5 * float(value)
+        return half if half >= floor else 0.0
+    return back_off
+
+
 @dataclasses.dataclass(frozen=True)
 class Stage:
     """One output stage (or a mode's parameter): its JSON key, page label, place in the
