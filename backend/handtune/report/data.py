@@ -12,6 +12,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from .. import __version__
+from ..decoder import stages as registry
 from ..evaluate.taskstats import condition_name, offline_verdict
 from .tasks import tasks_of, with_statistics
 from .titles import DOF_TITLES, dof_title  # noqa: F401 - the report's names, from here too
@@ -176,6 +177,20 @@ def parameter_rows(report: Report) -> list[list[str]]:
         rows.append([title, "on" if dof.get("enabled", True) else "off", dof.get("mode", ""),
                      f"{dof['threshold']['pos']:.2f}", f"{dof['gain']['pos']:.2f}",
                      f"{dof['threshold']['neg']:.2f}", f"{dof['gain']['neg']:.2f}"])
+    return rows
+
+
+def stage_rows(report: Report) -> list[list[str]]:
+    """Per DOF with an output stage (or a mode's parameter) away from its default: the DOF
+    and what is on, e.g. ``movement gate 0.3; latching filter 40`` (none: no row)."""
+    rows = []
+    for dof in report.params.get("dofs") or []:
+        on = [f"{stage.label} {value:g}" if isinstance(value, float) else f"{stage.label} {value}"
+              for stage in registry.stages()
+              if (value := dof.get(stage.name, stage.default)) is not None
+              and value != stage.default]
+        if on:
+            rows.append([dof_title(dof["name"])[0], "; ".join(on)])
     return rows
 
 

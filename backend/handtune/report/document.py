@@ -18,6 +18,7 @@ from .data import (
     metric_rows,
     parameter_rows,
     session_rows,
+    stage_rows,
     task_rows,
     task_title,
     when,
@@ -64,6 +65,12 @@ def blocks(report: Report) -> list[Block]:
         Block("figure", png=figures.parameter_bars(report.params),
               text="Thresholds and gains in use per DOF: + the first direction named (e.g. "
                    "flexion), − the other. A hatched bar: the DOF is switched off."),
+    ]
+    staged = stage_rows(report)
+    if staged:  # the output stages in use are part of what the hand does
+        out += [Block("p", text="Output stages in use (the others are off):"),
+                Block("table", head=("DOF", "stages on"), rows=staged, widths=(0.24, 0.76))]
+    out += [
         Block("h2", "Parameter history (newest first)"),
         Block("p", style="muted", text=(
             "Every change is a new version, recorded with the time, who made it, where "
