@@ -165,15 +165,18 @@ class Decoder:
         if not hasattr(self, "kf_"):
             raise RuntimeError("Decoder is not fitted: call fit() first")
 
-    def observations(self, features: np.ndarray) -> np.ndarray:
-        """(T, C) session features -> (T, k) baseline-subtracted selected channels."""
+    def _features(self, features: np.ndarray) -> np.ndarray:
         self._check_fitted()
         features = np.asarray(features, dtype=np.float64)
         if features.ndim != 2 or features.shape[1] != len(self.baseline_):
             raise ValueError(
                 f"features: expected shape (T, {len(self.baseline_)}), got {features.shape}"
             )
-        return features[:, self.channels_] - self.baseline_[self.channels_]
+        return features
+
+    def observations(self, features: np.ndarray) -> np.ndarray:
+        """(T, C) session features -> (T, k) baseline-subtracted selected channels."""
+        return self._features(features)[:, self.channels_] - self.baseline_[self.channels_]
 
     @one_blas_thread
     def decode(self, features: np.ndarray, gains: np.ndarray | None = None) -> np.ndarray:
@@ -188,10 +191,10 @@ class Decoder:
     def activity(self, features: np.ndarray) -> np.ndarray | None:
         """(T, C) features -> (T, D, 2) the movement gate's activity (:mod:`.gate`); None
         without a gate."""
-        self.observations(features)  # checks the shape
+        features = self._features(features)
         if getattr(self, "gate_", None) is None:
             return None
-        return self.gate_.activity(np.asarray(features, dtype=np.float64)[:, self.channels_])
+        return self.gate_.activity(features[:, self.channels_])
 
     def stepper(self) -> DecoderStepper:
         """Live decoding, one (C,) frame at a time, equal to :meth:`decode` step for step."""
