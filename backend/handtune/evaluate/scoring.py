@@ -9,6 +9,7 @@ only; a gain moves a state bound (docs/design.md, "Output modification"), which
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 
 import numpy as np
@@ -99,11 +100,15 @@ class TrialScorer:
         self.cue_windows = self.aligned.kinematics[self.window_index]
         self.observations = decoder.observations(session.features)
         self._drive = decoder.kf_.drive(self.observations)
-        activity = decoder.activity(session.features)
-        # What output stages read beside the state (the movement gate's activity).
-        self.inputs = {} if activity is None else {"activity": activity}
         self._head = min(len(decoder.kf_.gains_), len(self.observations))
         self._states: dict[bytes, np.ndarray] = {}
+
+    @functools.cached_property
+    def inputs(self) -> dict[str, np.ndarray]:
+        """What output stages read beside the state: ``{"activity": (T, D, 2)}`` with a
+        movement gate (computed on first use), else nothing."""
+        activity = self.decoder.activity(self.session.features)
+        return {} if activity is None else {"activity": activity}
 
     @property
     def n_dofs(self) -> int:
