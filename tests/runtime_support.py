@@ -29,7 +29,7 @@ def tuned_dofs(current) -> list[dict]:
     dofs[1]["mode"], dofs[1]["leak"] = "leaky", 2.0
     dofs[2]["mode"], dofs[2]["latch"] = "latching", 40.0
     dofs[3]["competition"], dofs[3]["latch"] = 0.5, 200.0
-    dofs[0]["gate"], dofs[3]["gate"] = 0.3, 0.6
+    dofs[0]["gate"], dofs[3]["gate"] = 0.1, 0.15
     if len(dofs) > 5:
         dofs[4]["lock"] = 0.25
         dofs[5]["link"] = names[3]

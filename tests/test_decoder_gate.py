@@ -43,7 +43,7 @@ def test_off_at_s_0_and_never_growing_or_changing_sign():
     activity = rng.uniform(0, 1, size=(100, 4, 2))
     np.testing.assert_array_equal(gate(y, None, activity), y)
     np.testing.assert_array_equal(gate(y, np.zeros(4), activity), y)
-    out = gate(y, np.array([0.0, 0.4, 0.0, GATE_MAX]), activity)
+    out = gate(y, np.array([0.0, 0.1, 0.0, GATE_MAX]), activity)
     np.testing.assert_array_equal(out[:, [0, 2]], y[:, [0, 2]])
     assert np.all(np.abs(out) <= np.abs(y)) and np.all(out * y >= 0)
     with pytest.raises(ValueError, match="activity"):
@@ -54,14 +54,17 @@ def test_the_gate_is_fitted_with_the_decoder_and_knows_which_movement_moves_what
     session, decoder, test = fitted
     g = decoder.gate_
     movements = sorted(set(session.movements()))
-    assert g.classes_[0] == REST and sorted(g.classes_[1:]) == movements
+    singles = [c for c in g.classes_ if " + " not in c]
+    assert g.classes_[0] == REST and sorted(singles[1:]) == movements
+    # and a combination class per pair of movements on different DOFs: 6 directions on 3
+    # DOFs, 4 partners each
+    pairs = [c for c in g.classes_ if " + " in c]
+    assert len(pairs) == 6 * 4 // 2
+    dofs = ["thumb_flex", "thumb_abd", "index_flex"]
     for name, cues in zip(g.classes_, g.involvement_):
-        if name == REST:
-            assert not cues.any()
-            continue
-        d = ["thumb_flex", "thumb_abd", "index_flex"].index(name[:-1])
         expected = np.zeros((3, 2), bool)
-        expected[d, 0 if name.endswith("+") else 1] = True
+        for part in name.split(" + ") if name != REST else ():
+            expected[dofs.index(part[:-1]), 0 if part.endswith("+") else 1] = True
         np.testing.assert_array_equal(cues, expected, err_msg=name)
     activity = decoder.activity(session.features)
     assert activity.shape == (session.n_samples, 3, 2)
@@ -81,6 +84,38 @@ def test_the_gate_is_fitted_with_the_decoder_and_knows_which_movement_moves_what
         mask[d, j] = False
         other.append(activity[middle][:, mask].mean())
     assert np.median(cued) > 0.8 and np.median(other) < 0.05, (cued, other)
+
+
+def test_a_combination_never_recorded_passes_on_both_dofs(fitted):
+    session, decoder, test = fitted
+    aligned = session.aligned(decoder.lag_)
+    rest = decoder.baseline_
+    holds = {}
+    for i in test:
+        start, stop = aligned.trial_bounds[i]
+        holds.setdefault(aligned.movements()[i], []).append(
+            session.features[start + 40:stop - 40])
+    both = []  # thumb flexion and index extension at once: each one's activity superposed
+    for a, b in zip(holds["thumb_flex+"], holds["index_flex-"]):
+        n = min(len(a), len(b))
+        both.append(a[:n] + np.maximum(b[:n] - rest, 0.0))
+    frames = np.vstack([np.tile(rest, (30, 1)), *both])
+    activity = decoder.activity(frames)[30 + 15:]  # after the smoothing has settled
+    assert np.median(activity[:, 0, 0]) > 0.5 and np.median(activity[:, 2, 1]) > 0.5
+    assert np.median(activity[:, 1].max(axis=1)) < 0.25  # thumb abduction stays held back
+    alone = MovementGate(combinations=False).fit(
+        *_training_samples(session, decoder), session.rate_hz)
+    single = alone.activity(frames[:, decoder.channels_])[30 + 15:]
+    # without the combination classes one of the two is held back
+    assert min(np.median(single[:, 0, 0]), np.median(single[:, 2, 1])) < 0.5
+
+
+def _training_samples(session, decoder):
+    from handtune.decoder.model import gate_samples, training_samples
+
+    aligned = session.aligned(decoder.lag_)
+    index, _ = training_samples(aligned, decoder.train_trials_)
+    return gate_samples(aligned, decoder.train_trials_, index, decoder.channels_)
 
 
 def test_one_frame_at_a_time_equals_the_batch(fitted):
@@ -127,7 +162,7 @@ def test_a_decoder_without_a_gate_refuses_it_everywhere(fitted):
     old = Decoder.from_dict(data)
     assert old.gate_ is None and old.activity(session.features) is None
     scorer = TrialScorer(old, session, test)
-    on = {"gate": np.full(3, 0.3)}
+    on = {"gate": np.full(3, 0.1)}
     with pytest.raises(ValueError, match="no activity"):
         scorer.output(old.thresholds_, old.gains_, stages=on)
     result = optimize_parameters(scorer, stages=("gate",))  # nothing to tune: left off
@@ -149,7 +184,7 @@ def test_a_live_tick_equals_the_batch_form(fitted):
     session, decoder, test = fitted
     d = 3
     thresholds, gains = np.full((d, 2), 0.1), np.full((d, 2), 1.2)
-    arrays = {"gate": np.array([0.3, 0.0, 0.6]), "dominance": np.array([2.0, 0.0, 0.0]),
+    arrays = {"gate": np.array([0.1, 0.0, 0.15]), "dominance": np.array([2.0, 0.0, 0.0]),
               "latch": np.array([30.0, np.nan, np.nan])}
     scorer = TrialScorer(decoder, session, test)
     batch = scorer.output(thresholds, gains, stages=arrays)
@@ -172,7 +207,7 @@ def test_the_registry_describes_it():
     assert stage.describe()["max"] == GATE_MAX and stage.default == 0.0
     with pytest.raises(ValueError, match="gate"):
         LiveParams.build(np.full((2, 2), 0.1), np.ones((2, 2)),
-                         stages={"gate": np.full(2, 1.5)})
+                         stages={"gate": np.full(2, 0.5)})
 
 
 def test_fit_needs_two_classes_and_a_valid_shrinkage():

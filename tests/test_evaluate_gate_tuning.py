@@ -50,12 +50,12 @@ def test_the_gate_is_tuned_per_dof_and_never_worse_than_off(scored):
 
 
 class _Stream:
-    """A scorer and reach windows over a fixed output: DOF 1's direction believed at 0.3."""
+    """A scorer and reach windows over a fixed output: DOF 1's direction believed at 0.04."""
 
     def __init__(self):
         self.y = np.full((40, 3), 0.99)
         self.activity = np.ones((40, 3, 2))
-        self.activity[:, 1, 0] = 0.3
+        self.activity[:, 1, 0] = 0.04
         self.amplitude = np.ones((3, 2))
         self.required = np.full((3, 2), 0.95)
         self.required[:, 1] = -np.inf
@@ -73,13 +73,13 @@ class _Stream:
 def test_the_gate_yields_for_reach_step_by_step():
     stream = _Stream()
     _, _, stages, _ = ensure_reachable(stream, stream, np.zeros((3, 2)), np.ones((3, 2)),
-                                       {"gate": np.full(3, 0.8)}, (0.5, 2.0))
-    # DOF 1 reaches 0.99 x 0.3 / s: 0.8 -> 0.4 -> 0.2 (belief above s: whole); others kept.
-    assert stages["gate"].tolist() == [0.8, 0.2, 0.8]
+                                       {"gate": np.full(3, 0.12)}, (0.5, 2.0))
+    # DOF 1 reaches 0.99 x 0.04 / s: 0.12 -> 0.06 -> 0.03 (belief above s: whole); others kept.
+    assert stages["gate"].tolist() == [0.12, 0.03, 0.12]
     stream.activity[:, 1, 0] = 0.0  # never believed: halved below the floor, off
     _, _, stages, _ = ensure_reachable(stream, stream, np.zeros((3, 2)), np.ones((3, 2)),
-                                       {"gate": np.full(3, 0.8)}, (0.5, 2.0))
-    assert stages["gate"].tolist() == [0.8, 0.0, 0.8]
+                                       {"gate": np.full(3, 0.12)}, (0.5, 2.0))
+    assert stages["gate"].tolist() == [0.12, 0.0, 0.12]
 
 
 def test_the_nested_protocol_carries_the_gate_to_the_refitted_decoder(scored):
@@ -105,17 +105,17 @@ def test_the_api_patches_and_describes_the_gate(tmp_path):
             httpx.Client(base_url=running.url, headers=running.headers, timeout=120) as c:
         described = c.get("/api/limits").json()["params"]
         entry = next(s for s in described["stage_registry"] if s["name"] == "gate")
-        assert entry["tunable"] and entry["max"] == 1.0 and entry["default"] == 0.0
+        assert entry["tunable"] and entry["max"] == 0.15 and entry["default"] == 0.0
         r = upload(c, path.read_bytes())
         assert r.status_code == 201, r.text
         decoder = train(c, r.json()["id"], channels=24)
         did, dof = decoder["id"], decoder["dof_names"][1]
         base = f"/api/decoders/{did}/params"
         assert all(d["gate"] == 0.0 for d in c.get(base).json()["dofs"])
-        r = c.patch(f"{base}/{dof}", json={"gate": 0.3})
+        r = c.patch(f"{base}/{dof}", json={"gate": 0.1})
         assert r.status_code == 200, r.text
-        assert [d["gate"] for d in c.get(base).json()["dofs"]][1] == 0.3
-        r = c.patch(f"{base}/{dof}", json={"gate": 1.5})
+        assert [d["gate"] for d in c.get(base).json()["dofs"]][1] == 0.1
+        r = c.patch(f"{base}/{dof}", json={"gate": 0.5})
         assert r.status_code == 422 and "gate" in r.text
         # A decoder file older than the gate: it imports, and refuses the gate at its field
         # before anything is stored (the live loop would have nothing to run it on).
@@ -133,7 +133,7 @@ def test_the_api_patches_and_describes_the_gate(tmp_path):
         assert r.status_code == 201, r.text
         old = f"/api/decoders/{r.json()['id']}/params"
         version = c.get(old).json()["version"]
-        r = c.patch(f"{old}/{dof}", json={"gate": 0.3})
+        r = c.patch(f"{old}/{dof}", json={"gate": 0.1})
         assert r.status_code == 422, r.text
         assert "dofs[1].gate" in r.text and "no activity" in r.text
         assert c.get(old).json()["version"] == version  # nothing stored
@@ -152,7 +152,7 @@ def test_on_ninapro_the_stated_limit_holds_on_new_trials_with_a_40_percent_cut()
         assert okf["reachable"], subject
         changes[subject] = okf["intended_rmse"] / kf["intended_rmse"] - 1
         cuts[subject] = 1 - okf["unintended_rmse"] / kf["unintended_rmse"]
-    # Measured on the untouched test trials: intended -7.9, -3.3, -3.2 %; unintended cut
-    # 61, 64, 51 % (without the gate, the same limit: -6.9 / +11.8, -3.3 / -1.1, +1.8 / -1.5).
+    # Measured on the untouched test trials: intended -4.7, -0.7, -0.7 %; unintended cut
+    # 51, 53, 34 % (without the gate, the same limit: -6.9 / +11.8, -3.3 / -1.1, +1.8 / -1.5).
     assert all(c <= 0.05 for c in changes.values()), changes
     assert np.median(list(cuts.values())) >= 0.40, cuts

@@ -178,11 +178,11 @@ def test_the_report_names_the_output_stages_in_use(server):
     html = client.get(f"/api/decoders/{decoder}/report", params={"format": "html"}).text
     assert "Output stages in use" not in html  # all off: no table
     dofs = client.get(base).json()["dofs"]
-    r = client.patch(f"{base}/{dofs[0]['name']}", json={"gate": 0.3, "latch": 40.0})
+    r = client.patch(f"{base}/{dofs[0]['name']}", json={"gate": 0.1, "latch": 40.0})
     assert r.status_code == 200, r.text
     html = client.get(f"/api/decoders/{decoder}/report", params={"format": "html"}).text
     assert "Output stages in use" in html
-    assert "latching filter 40; movement gate 0.3" in html
+    assert "latching filter 40; movement gate 0.1" in html
     assert client.get(f"/api/decoders/{decoder}/report").content.startswith(b"%PDF-")
     r = client.patch(f"{base}/{dofs[0]['name']}", json={"gate": 0.0, "latch": None})
     assert r.status_code == 200, r.text

@@ -9,6 +9,13 @@ like a movement that moves it: cross-talk during another DOF's movement, and the
 movements no DOF follows, are suppressed. The Kalman filter stays the proportional decoder;
 the classifier only says which DOFs may move.
 
+Combinations: a recording rarely holds every combination a person will make (the task's grasp,
+pinch and opening are not among the 13 recorded movements), and a classifier passes only what
+it knows. With ``combinations`` each pair of recorded movements that move different DOFs gets
+a class of its own, its samples made by superposition (one movement's sample plus another's
+activity above the rest mean: surface and intramuscular EMG amplitudes and firing rates add
+roughly), which cues the directions of both.
+
 Features enter as log(1 + (x - floor) / scale) per channel (floor the training minimum, scale
 the training median above it): the class distributions of log-MAV EMG and of firing rates are
 closer to the Gaussian the discriminant assumes. numpy only: the live loop and the home runtime
@@ -28,6 +35,7 @@ from .document import Document
 REST = "rest"
 SHRINKAGE = 0.1  # of the pooled covariance toward its mean variance (a stable inverse)
 SMOOTHING_S = 0.3  # the posterior's smoothing time constant (a movement decision in ~1/3 s)
+PAIR_SAMPLES = 200  # at most this many made-up samples per combination class
 
 
 class MovementGate:
@@ -36,6 +44,7 @@ class MovementGate:
     Args:
         shrinkage: weight of the scaled identity in the pooled covariance, in [0, 1].
         smoothing_s: time constant of the posterior's exponential smoothing (seconds).
+        combinations: add a class per pair of movements on different DOFs (superposed).
 
     Fitted attributes: ``classes_`` (K,) names (``"rest"`` first when present), ``floor_``
     and ``scale_`` (k,) the feature transform, ``weights_`` (K, k) and ``bias_`` (K,) the
@@ -43,9 +52,11 @@ class MovementGate:
     ``alpha_`` the smoothing's per-frame weight.
     """
 
-    def __init__(self, shrinkage: float = SHRINKAGE, smoothing_s: float = SMOOTHING_S):
+    def __init__(self, shrinkage: float = SHRINKAGE, smoothing_s: float = SMOOTHING_S,
+                 combinations: bool = True):
         self.shrinkage = shrinkage
         self.smoothing_s = smoothing_s
+        self.combinations = combinations
 
     def fit(self, observations: np.ndarray, labels: Sequence[str], cues: np.ndarray,
             rate_hz: float) -> MovementGate:
@@ -61,10 +72,12 @@ class MovementGate:
             raise ValueError(f"gate: shrinkage must be in [0, 1], got {self.shrinkage}")
         if not (float(self.smoothing_s) >= 0.0 and float(rate_hz) > 0.0):
             raise ValueError("gate: smoothing_s must be >= 0 and rate_hz > 0")
+        if len(set(labels.tolist())) < 2:
+            raise ValueError("gate: needs at least two classes (rest and a movement)")
+        if self.combinations:
+            x, labels, cues = _with_pairs(x, labels, cues)
         names = list(dict.fromkeys(labels.tolist()))
         names.sort(key=lambda n: (n != REST,))  # rest first, movements in order of appearance
-        if len(names) < 2:
-            raise ValueError("gate: needs at least two classes (rest and a movement)")
         self.floor_ = x.min(axis=0)
         above = x - self.floor_
         scale = np.median(above, axis=0)
@@ -127,7 +140,8 @@ class MovementGate:
     # -- persistence --------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         return {"classes": list(self.classes_), "shrinkage": float(self.shrinkage),
-                "smoothing_s": float(self.smoothing_s), "alpha": float(self.alpha_),
+                "smoothing_s": float(self.smoothing_s), "combinations": bool(self.combinations),
+                "alpha": float(self.alpha_),
                 "floor": self.floor_.tolist(), "scale": self.scale_.tolist(),
                 "weights": self.weights_.tolist(), "bias": self.bias_.tolist(),
                 "involvement": self.involvement_.tolist()}
@@ -144,8 +158,11 @@ class MovementGate:
                 or len(set(classes)) != len(classes)):
             raise ValueError("decoder: gate.classes: expected two or more distinct names")
         k, n = len(classes), int(n_channels)
+        combinations = data.get("combinations", False)
+        if not isinstance(combinations, bool):
+            raise ValueError("decoder: gate.combinations: expected true or false")  # noqa: TRY004
         gate = cls(shrinkage=doc.number("shrinkage", 0.0, 1.0),
-                   smoothing_s=doc.number("smoothing_s", 0.0, 1e3))
+                   smoothing_s=doc.number("smoothing_s", 0.0, 1e3), combinations=combinations)
         gate.classes_ = tuple(classes)
         gate.alpha_ = doc.number("alpha", 1e-9, 1.0)
         gate.floor_ = doc.array("floor", (n,))
@@ -156,6 +173,37 @@ class MovementGate:
         gate.bias_ = doc.array("bias", (k,))
         gate.involvement_ = doc.flags("involvement", (k, int(n_dofs), 2))
         return gate
+
+
+def _with_pairs(x: np.ndarray, labels: np.ndarray, cues: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The samples with a made-up class per pair of movements that move disjoint DOFs: a's
+    sample plus b's activity above the rest mean, cueing both (seeded: a fit is repeatable).
+    Unchanged without rest samples (no mean to superpose on)."""
+    rest = labels == REST
+    if not rest.any():
+        return x, labels, cues
+    base = x[rest].mean(axis=0)
+    moved = {}
+    for name in dict.fromkeys(labels[~rest].tolist()):
+        rows = np.flatnonzero(labels == name)
+        dofs = np.any(cues[rows] != 0.0, axis=0)
+        if dofs.any():
+            moved[name] = (rows, dofs)
+    rng = np.random.default_rng(0)
+    xs, ls, cs = [x], [labels], [cues]
+    names = list(moved)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            (rows_a, dofs_a), (rows_b, dofs_b) = moved[a], moved[b]
+            if (dofs_a & dofs_b).any():
+                continue
+            n = min(PAIR_SAMPLES, len(rows_a), len(rows_b))
+            pick_a, pick_b = rng.choice(rows_a, n), rng.choice(rows_b, n)
+            xs.append(x[pick_a] + np.maximum(x[pick_b] - base, 0.0))
+            ls.append(np.full(n, f"{a} + {b}", dtype=object))
+            cs.append(cues[pick_a] + cues[pick_b])
+    return np.vstack(xs), np.concatenate(ls), np.vstack(cs)
 
 
 def smoothing_weight(smoothing_s: float, rate_hz: float) -> float:

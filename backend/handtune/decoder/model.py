@@ -38,22 +38,29 @@ def training_samples(session: Session, trials: np.ndarray) -> tuple[np.ndarray, 
     return index, ~starts_segment[1:]
 
 
-def fit_gate(aligned: Session, trials: np.ndarray, index: np.ndarray,
-             channels: np.ndarray) -> MovementGate | None:
-    """The movement gate's classifier (:mod:`.gate`) on the training samples ``index`` of the
-    aligned session: a sample is its trial's movement where the trial's cue moves (the whole
-    window of a trial whose cue never moves: a movement no DOF follows), rest elsewhere. None
-    when the samples hold fewer than two classes."""
+def gate_samples(aligned: Session, trials: np.ndarray, index: np.ndarray,
+                 channels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the movement gate's classifier (:mod:`.gate`) learns from: the training samples
+    ``index`` of the aligned session, (N, k) selected channels, a class per sample and the
+    (N, D) cue. A sample is its trial's movement where the trial's cue moves (the whole
+    window of a trial whose cue never moves: a movement no DOF follows), rest elsewhere."""
     labels = np.full(aligned.n_samples, REST, dtype=object)
     movements = aligned.movements()
     for i in trials:
         start, stop = aligned.trial_bounds[i]
         moving = np.any(aligned.kinematics[start:stop] != 0.0, axis=1)
         labels[start:stop][moving if moving.any() else slice(None)] = movements[i]
-    if len(set(labels[index].tolist())) < 2:
+    return aligned.features[index][:, channels], labels[index], aligned.kinematics[index]
+
+
+def fit_gate(aligned: Session, trials: np.ndarray, index: np.ndarray,
+             channels: np.ndarray) -> MovementGate | None:
+    """The movement gate's classifier on :func:`gate_samples`; None when they hold fewer
+    than two classes."""
+    x, labels, cues = gate_samples(aligned, trials, index, channels)
+    if len(set(labels.tolist())) < 2:
         return None
-    return MovementGate().fit(aligned.features[index][:, channels], labels[index],
-                              aligned.kinematics[index], aligned.rate_hz)
+    return MovementGate().fit(x, labels, cues, aligned.rate_hz)
 
 
 def cued_directions(session: Session, trials: np.ndarray) -> np.ndarray:

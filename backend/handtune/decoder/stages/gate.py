@@ -4,8 +4,10 @@ classifier sees a movement that moves it (issue 25; docs/design.md, "Output stag
     out_d = y_d · min(1, a_d / s_d)
 
 a_d the decoder's activity (:mod:`handtune.decoder.gate`) of the direction y_d points in,
-s_d in (0, 1] per DOF, 0 off. The output passes whole once the classifier's smoothed belief in
-a movement of that direction reaches s, and shrinks in proportion below it: cross-talk while
+s_d in (0, :data:`GATE_MAX`] per DOF, 0 off. The output passes whole once the classifier's
+smoothed belief in a movement of that direction reaches s, and shrinks in proportion below
+it (a permissive gate: it holds back what the classifier is sure is not this movement, not
+what it is merely unsure of): cross-talk while
 another DOF moves, the output of movements no DOF follows and the jitter at rest go; the
 movement the classifier recognises keeps its proportional amplitude. No output grows or changes
 sign. It acts on the modified output before DOF dominance (``before="dominance"``) and reads
@@ -23,9 +25,12 @@ import numpy as np
 from .context import DofContext, OutputTerm
 from .registry import Stage, Tuning, halving, register
 
-GATE_MAX = 1.0
+# Above this the gate holds back movements the classifier is merely unsure of: in the
+# simulated hand-matching task s up to 1 cost +22 % intended movement, up to 0.15 +8 %
+# (NinaPro S1-S3 offline: median cut 51 % against 47 %; docs/design.md).
+GATE_MAX = 0.15
 GATE_BOUNDS = (0.0, GATE_MAX)  # the optimiser's search interval
-GATE_FLOOR = 0.02  # a strength halved below this for reach is switched off
+GATE_FLOOR = 0.01  # a strength halved below this for reach is switched off
 
 
 def gate(y: np.ndarray, strength: np.ndarray | None, activity: np.ndarray) -> np.ndarray:
