@@ -10,13 +10,14 @@ only; a gain moves a state bound (docs/design.md, "Output modification"), which
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 from scipy.signal import lfilter
 
 from ..decoder import Decoder, modify, state_bounds
 from ..decoder import stages as registry
+from ..decoder.step import provided_inputs
 from ..session import Session
 from .metrics import HOLD_WINDOW, Scores, score_output, window_rmse
 
@@ -41,6 +42,29 @@ def default_test_trials(decoder: Decoder, session: Session) -> np.ndarray:
     require_own_session(decoder, session)
     test = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
     return test.astype(np.int64) if len(test) else np.arange(session.n_trials, dtype=np.int64)
+
+
+class DecoderInputs(Mapping[str, np.ndarray]):
+    """A decoder's per-sample inputs to the output stages over ``features``, each decoded on
+    first read (a scorer whose stages read none never pays for the gate's activity)."""
+
+    def __init__(self, decoder: Decoder, features: np.ndarray):
+        self._decoder, self._features = decoder, features
+        self._names = provided_inputs(decoder)
+        self._values: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._names:
+            raise KeyError(name)
+        if name not in self._values:  # "activity" is the only input a decoder provides
+            self._values[name] = self._decoder.activity(self._features)
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
 
 
 class TrialScorer:
@@ -104,11 +128,10 @@ class TrialScorer:
         self._states: dict[bytes, np.ndarray] = {}
 
     @functools.cached_property
-    def inputs(self) -> dict[str, np.ndarray]:
-        """What output stages read beside the state: ``{"activity": (T, D, 2)}`` with a
-        movement gate (computed on first use), else nothing."""
-        activity = self.decoder.activity(self.session.features)
-        return {} if activity is None else {"activity": activity}
+    def inputs(self) -> Mapping[str, np.ndarray]:
+        """What output stages read beside the state (:attr:`Stage.inputs`): ``"activity"``
+        (T, D, 2) with a movement gate, decoded when a stage first reads it."""
+        return DecoderInputs(self.decoder, self.session.features)
 
     @property
     def n_dofs(self) -> int:
