@@ -36,6 +36,7 @@ from .registry import (
     tunable,
     tunable_names,
     unregister,
+    values_on,
 )
 from .whole import WholeTerm
 
@@ -75,4 +76,5 @@ __all__ = [
     "tunable",
     "tunable_names",
     "unregister",
+    "values_on",
 ]

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from .context import DofContext
-from .registry import Stage, Tuning, halving, register
+from .registry import Stage, Tuning, halving, register, values_on
 from .whole import WholeTerm
 
 DOMINANCE_MAX = 32.0  # p beyond this is a hard winner-take-all to within 3 % (0.9^32)
@@ -38,11 +38,9 @@ def dominate(y: np.ndarray, power: np.ndarray | None) -> np.ndarray:
     """``y`` (..., D) with DOF dominance of ``power`` (D,) p per DOF (None or all 0: ``y``
     itself). Each sample (row) is scaled on its own."""
     y = np.asarray(y, dtype=np.float64)
-    if power is None or not np.any(np.asarray(power) > 0.0):
+    power = values_on("dominance", power, y)
+    if power is None:
         return y
-    power = np.asarray(power, dtype=np.float64)
-    if power.shape != y.shape[-1:]:
-        raise ValueError(f"dominance: expected {y.shape[-1]} values, got {power.shape}")
     size = np.abs(y)
     top = size.max(axis=-1, keepdims=True)
     share = np.divide(size, top, out=np.ones_like(size), where=top > 0.0)

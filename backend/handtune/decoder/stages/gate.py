@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .context import DofContext, OutputTerm
-from .registry import Stage, Tuning, halving, register
+from .registry import Stage, Tuning, halving, register, values_on
 
 # Above this the gate holds back movements the classifier is merely unsure of: in the
 # simulated hand-matching task s up to 1 cost +22 % intended movement, up to 0.15 +8 %
@@ -37,11 +37,9 @@ def gate(y: np.ndarray, strength: np.ndarray | None, activity: np.ndarray) -> np
     """``y`` (..., D) through the movement gate of ``strength`` (D,) s per DOF (None or all
     0: ``y`` itself), ``activity`` (..., D, 2) [positive, negative] per DOF."""
     y = np.asarray(y, dtype=np.float64)
-    if strength is None or not np.any(np.asarray(strength) > 0.0):
+    strength = values_on("gate", strength, y)
+    if strength is None:
         return y
-    strength = np.asarray(strength, dtype=np.float64)
-    if strength.shape != y.shape[-1:]:
-        raise ValueError(f"gate: expected {y.shape[-1]} values, got {strength.shape}")
     activity = np.asarray(activity, dtype=np.float64)
     if activity.shape != y.shape + (2,):
         raise ValueError(f"gate: activity: expected shape {y.shape + (2,)}, "

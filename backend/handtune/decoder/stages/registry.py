@@ -72,6 +72,17 @@ def halving(floor: float) -> Callable[[float], float]:
     return back_off
 
 
+def values_on(name: str, values: np.ndarray | None, y: np.ndarray) -> np.ndarray | None:
+    """A stage's (D,) values for a stream ``y`` (..., D) as float64, or None when it is off
+    there (None, or no value above 0); a ValueError naming the stage on a wrong length."""
+    if values is None or not np.any(np.asarray(values) > 0.0):
+        return None
+    values = np.asarray(values, dtype=np.float64)
+    if values.shape != y.shape[-1:]:
+        raise ValueError(f"{name}: expected {y.shape[-1]} values, got {values.shape}")
+    return values
+
+
 @dataclasses.dataclass(frozen=True)
 class Stage:
     """One output stage (or a mode's parameter): its JSON key, page label, place in the
