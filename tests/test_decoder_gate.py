@@ -216,3 +216,18 @@ def test_fit_needs_two_classes_and_a_valid_shrinkage():
         MovementGate().fit(x, [REST] * 50, np.zeros((50, 2)), 30.0)
     with pytest.raises(ValueError, match="shrinkage"):
         MovementGate(shrinkage=2.0).fit(x, [REST] * 25 + ["a"] * 25, np.zeros((50, 2)), 30.0)
+
+
+def test_a_recording_of_many_movements_gets_no_pair_classes():
+    rng = np.random.default_rng(1)
+    names = [REST] + [f"m{i}" for i in range(40)]  # 40 directions on 20 DOFs: 760 pairs
+    labels = np.repeat(names, 20)
+    cues = np.zeros((len(labels), 20))
+    for i in range(40):
+        cues[labels == f"m{i}", i // 2] = 1.0 if i % 2 == 0 else -1.0
+    x = np.abs(rng.normal(size=(len(labels), 6))) + 1.0
+    gate = MovementGate().fit(x, labels, cues, 30.0)
+    assert len(gate.classes_) == 41  # bounded: the recorded movements and rest only
+    keep = np.isin(labels, [REST, "m0", "m1", "m2"])  # m0, m1 on DOF 0, m2 on DOF 1
+    few = MovementGate().fit(x[keep], labels[keep], cues[keep], 30.0)
+    assert [c for c in few.classes_ if " + " in c] == ["m0 + m2", "m1 + m2"]

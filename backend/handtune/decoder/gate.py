@@ -1,5 +1,5 @@
-"""The movement classifier behind the movement gate (issue 25; docs/design.md, "Movement
-gate"): a shrinkage linear discriminant over the decoder's selected channels that tells, frame
+"""The movement classifier behind the movement gate (issue 25; docs/design.md, "Output
+stages", the movement gate): a shrinkage linear discriminant over the decoder's selected channels that tells, frame
 by frame, which of the training session's movements (or rest) the signals look like.
 
 Its *activity* is the causal, exponentially smoothed class posterior summed over the movements
@@ -36,6 +36,9 @@ REST = "rest"
 SHRINKAGE = 0.1  # of the pooled covariance toward its mean variance (a stable inverse)
 SMOOTHING_S = 0.3  # the posterior's smoothing time constant (a movement decision in ~1/3 s)
 PAIR_SAMPLES = 200  # at most this many made-up samples per combination class
+# More pairs than this (a recording of many movements): none are made, which bounds the
+# classes, the fit's samples and the activity's memory (T x classes).
+MAX_PAIRS = 150
 
 
 class MovementGate:
@@ -183,7 +186,8 @@ def _with_pairs(x: np.ndarray, labels: np.ndarray, cues: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The samples with a made-up class per pair of movements that move disjoint DOFs: a's
     sample plus b's activity above the rest mean, cueing both (seeded: a fit is repeatable).
-    Unchanged without rest samples (no mean to superpose on)."""
+    Unchanged without rest samples (no mean to superpose on) or with more than
+    :data:`MAX_PAIRS` pairs."""
     rest = labels == REST
     if not rest.any():
         return x, labels, cues
@@ -194,19 +198,20 @@ def _with_pairs(x: np.ndarray, labels: np.ndarray, cues: np.ndarray
         dofs = np.any(cues[rows] != 0.0, axis=0)
         if dofs.any():
             moved[name] = (rows, dofs)
+    names = list(moved)
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]
+             if not (moved[a][1] & moved[b][1]).any()]
+    if len(pairs) > MAX_PAIRS:
+        return x, labels, cues
     rng = np.random.default_rng(0)
     xs, ls, cs = [x], [labels], [cues]
-    names = list(moved)
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            (rows_a, dofs_a), (rows_b, dofs_b) = moved[a], moved[b]
-            if (dofs_a & dofs_b).any():
-                continue
-            n = min(PAIR_SAMPLES, len(rows_a), len(rows_b))
-            pick_a, pick_b = rng.choice(rows_a, n), rng.choice(rows_b, n)
-            xs.append(x[pick_a] + np.maximum(x[pick_b] - base, 0.0))
-            ls.append(np.full(n, f"{a} + {b}", dtype=object))
-            cs.append(cues[pick_a] + cues[pick_b])
+    for a, b in pairs:
+        rows_a, rows_b = moved[a][0], moved[b][0]
+        n = min(PAIR_SAMPLES, len(rows_a), len(rows_b))
+        pick_a, pick_b = rng.choice(rows_a, n), rng.choice(rows_b, n)
+        xs.append(x[pick_a] + np.maximum(x[pick_b] - base, 0.0))
+        ls.append(np.full(n, f"{a} + {b}", dtype=object))
+        cs.append(cues[pick_a] + cues[pick_b])
     return np.vstack(xs), np.concatenate(ls), np.vstack(cs)
 
 
