@@ -9,7 +9,6 @@ only; a gain moves a state bound (docs/design.md, "Output modification"), which
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Iterator, Mapping
 
 import numpy as np
@@ -80,7 +79,8 @@ class TrialScorer:
     Attributes: ``aligned`` (the aligned session), ``trials`` (N,), ``bounds`` (N, 2) cue
     windows, ``intended`` (N, D) bool, ``cue_windows`` (L, D) the cue at the concatenated
     window samples ``window_index`` (L,), ``window_trial`` (L,) the position in ``trials`` of
-    each window sample.
+    each window sample, ``inputs`` the decoder's inputs to the output stages
+    (:class:`DecoderInputs`).
     """
 
     def __init__(
@@ -123,15 +123,11 @@ class TrialScorer:
         self.window_trial = np.repeat(np.arange(len(self.trials)), lengths)
         self.cue_windows = self.aligned.kinematics[self.window_index]
         self.observations = decoder.observations(session.features)
+        # What output stages read beside the state: the gate's activity, decoded on first read.
+        self.inputs: Mapping[str, np.ndarray] = DecoderInputs(decoder, session.features)
         self._drive = decoder.kf_.drive(self.observations)
         self._head = min(len(decoder.kf_.gains_), len(self.observations))
         self._states: dict[bytes, np.ndarray] = {}
-
-    @functools.cached_property
-    def inputs(self) -> Mapping[str, np.ndarray]:
-        """What output stages read beside the state (:attr:`Stage.inputs`): ``"activity"``
-        (T, D, 2) with a movement gate, decoded when a stage first reads it."""
-        return DecoderInputs(self.decoder, self.session.features)
 
     @property
     def n_dofs(self) -> int:
