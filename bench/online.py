@@ -13,7 +13,8 @@ per-DOF thresholds and gains on the decoder's test trials (optimize_decoder), sc
 offline, then run the virtual-clock hand-matching task through
 ``LiveService().start_task(..., clock="virtual")``: 16 movements x ``--trials`` trials per
 condition, 7 s at 50 % targets, conditions ``kf`` (plain filter), ``uniform`` (the paper's
-online condition), ``mkf`` (threshold 0.2, gain 1) and ``per_dof``, blinded and
+online condition), ``mkf`` (threshold 0.2, gain 1), ``per_dof`` and ``gate`` (the optimiser's
+default, the gate mode: no dead zone, the movement gate and a latch), blinded and
 counterbalanced, the participant a :class:`handtune.live.SimulatorSource`.
 
 Prints, per seed set: the offline figures (Figs. 4-7), Fig. 8 (uniform threshold against the
@@ -43,7 +44,7 @@ import numpy as np
 CALIBRATION_SEEDS = (0, 1, 2, 3, 4, 5)
 FRESH_SEEDS = (1000, 1001, 1002, 1003, 1004, 1005)
 PRESETS = ("amputee-emg", "amputee-neural")
-CONDITIONS = ("kf", "uniform", "mkf", "per_dof")
+CONDITIONS = ("kf", "uniform", "mkf", "per_dof", "gate")
 COMPARED = {"amputee-emg": "intact", "amputee-neural": "S7"}  # Fig. 8's groups
 
 # George et al.: Figs. 4-8, secs. 3.1-3.6, Table 2 (changes in %, against the plain KF).
@@ -96,12 +97,15 @@ def run_participant(preset: str, seed: int, trials: int,
     scorer = TrialScorer(decoder, session, test)
     uniform = optimize_decoder(decoder, session, test, mode="uniform")
     per_dof = optimize_decoder(decoder, session, test, mode="per_dof")
+    gated = optimize_decoder(decoder, session, test, mode="gate")
     t0, g0 = default_parameters(decoder.cued_)
     offline = {
         "kf": scorer.scores(scorer.kf_output()),
         "uniform": scorer.scores(scorer.output(uniform.thresholds, uniform.gains)),
         "mkf": scorer.scores(scorer.output(t0, g0)),
         "per_dof": scorer.scores(scorer.output(per_dof.thresholds, per_dof.gains)),
+        "gate": scorer.scores(scorer.output(gated.thresholds, gated.gains,
+                                            stages=gated.stage_arrays)),
     }
     offline = {c: {m: getattr(s, m) for m in METRICS} for c, s in offline.items()}
     evaluation = {"split": {"train": train.tolist(), "test": test.tolist()},
@@ -117,6 +121,7 @@ def run_participant(preset: str, seed: int, trials: int,
         "uniform": LiveParams.build(uniform.thresholds, uniform.gains),
         "mkf": LiveParams.build(t0, g0),
         "per_dof": LiveParams.build(per_dof.thresholds, per_dof.gains),
+        "gate": LiveParams.build(gated.thresholds, gated.gains, stages=gated.stage_arrays),
     }
     config = TaskConfig(
         movements=tuple((label, tuple(float(v) for v in d)) for label, d in MOVEMENTS_16),
@@ -187,7 +192,7 @@ def summarize(runs: list[dict]) -> dict[str, Any]:
             "fig5_neural_selected": {"median": _median([r["n_neural_selected"] for r in rs]),
                                      "max": max(r["n_neural_selected"] for r in rs)},
             "fig6": {f"{c}_{m}": _change(rs, "offline", "kf", c, m)
-                     for c in ("mkf", "per_dof") for m in METRICS[:2]},
+                     for c in ("mkf", "per_dof", "gate") for m in METRICS[:2]},
             "fig7": {"thresholds": _quartiles([v for r in rs for v in r["okf_thresholds"]]),
                      "gains": _quartiles([v for r in rs for v in r["okf_gains"]])},
             "uniform_threshold": _median([r["uniform_threshold"] for r in rs]),
@@ -238,6 +243,8 @@ def print_tables(name: str, summary: dict[str, Any]) -> None:
               f"{_pct(f6['per_dof_intended_rmse'])} |")
         print(f"| Fig. 6 OKF vs KF, unintended | {_pct(p['okf_unintended'])} | "
               f"{_pct(f6['per_dof_unintended_rmse'])} |")
+        print(f"| gate mode vs KF offline, intended / unintended | (not in the paper) | "
+              f"{_pct(f6['gate_intended_rmse'])} / {_pct(f6['gate_unintended_rmse'])} |")
         print(f"| Fig. 7 thresholds, median ± IQR | {p['threshold']} | "
               f"{s['fig7']['thresholds']} |")
         print(f"| Fig. 7 gains, median ± IQR | {p['gain']} | {s['fig7']['gains']} |")
@@ -268,7 +275,8 @@ def print_tables(name: str, summary: dict[str, Any]) -> None:
               + (" issue 20 (old participant) |" if preset == "amputee-emg" else "")
               + "\n|---|---|---|---|" + ("---|" if preset == "amputee-emg" else ""))
         labels = {"kf": "plain KF", "uniform": "uniform optimal threshold",
-                  "mkf": "default MKF (0.2, 1)", "per_dof": "per-DOF optimum"}
+                  "mkf": "default MKF (0.2, 1)", "per_dof": "per-DOF optimum",
+                  "gate": "gate mode (the optimiser's default)"}
         for c in CONDITIONS:
             v = on[c]
             ch = s["online_change"].get(c)
@@ -280,8 +288,9 @@ def print_tables(name: str, summary: dict[str, Any]) -> None:
                          f"{cells[2]} ({_pct(ch['hold_s'])})"]
             extra = ""
             if preset == "amputee-emg":
-                i, u, hold = ISSUE_20[c]
-                extra = f" {i:.3f} / {u:.3f} / {hold:.2f} s |"
+                i, u, hold = ISSUE_20.get(c, (np.nan,) * 3)
+                extra = (f" {i:.3f} / {u:.3f} / {hold:.2f} s |" if np.isfinite(i)
+                         else " — |")
             print(f"| {labels[c]} | " + " | ".join(cells) + " |" + extra)
         pv = s["per_dof_vs_uniform"]
         print(f"\nper-DOF against uniform: intended {_pct(pv['intended_rmse'])}, unintended "

@@ -4,7 +4,7 @@ simulated participants nobody tuned on.
 
     .venv/bin/python bench/product_loop.py [--participants 6] [--presets amputee-emg,...]
                                            [--trials 4] [--first-seed 2000] [--json OUT]
-                                           [--stages gate,...]
+                                           [--stages gate,...] [--mode per_dof]
 
 Per participant (``preset``, seed): on a server of its own data directory (live process
 included, as ``handtune serve`` runs it),
@@ -14,7 +14,9 @@ included, as ``handtune serve`` runs it),
    ``GET /api/limits`` "record", which the page's Record view shows);
 2. **train**: ``POST /api/sessions/{id}/decoders`` with the defaults;
 3. **optimise**: ``POST /api/decoders/{id}/optimize`` with the defaults and ``apply: true``
-   (with ``--stages``, those output stages tuned too);
+   (the default mode: the gate mode, no dead zone with the movement gate and a latch; with
+   ``--mode`` that mode, e.g. ``per_dof`` for the paper's thresholds and gains; with
+   ``--stages``, those output stages tuned too);
 4. **task**: ``POST /api/live/task`` with ``clock: virtual`` and the defaults otherwise: the
    blinded hand-matching task, plain KF (``kf``) against the parameters in use (``current``),
    16 movements x ``--trials`` per condition, 7 s at 50 % targets; the simulator of the
@@ -23,7 +25,7 @@ included, as ``handtune serve`` runs it),
 Prints, per preset, the medians over participants of each participant's median trial
 (intended RMSE, unintended RMSE, hold duration) for both conditions and the median of the
 participants' own changes, beside the paper's online figures (Fig. 8; the paper's condition
-was one uniform threshold, the product's default optimisation is per DOF) and the issue's
+was one uniform threshold, the product's default optimisation is the gate mode) and the issue's
 acceptance. Asserts nothing. ~20 s per participant on one core.
 """
 
@@ -69,7 +71,8 @@ def _job(client: Any, response: Any) -> dict[str, Any]:
 
 
 def run_participant(client: Any, preset: str, seed: int, *, trials: int = 4,
-                    task_seed: int = 0, stages: tuple[str, ...] = ()) -> dict[str, Any]:
+                    task_seed: int = 0, stages: tuple[str, ...] = (),
+                    mode: str | None = None) -> dict[str, Any]:
     """Record, train, optimise (applied) and run the task for one participant through the
     API of ``client`` (an ``httpx.Client`` on a running server)."""
     started = time.perf_counter()
@@ -90,6 +93,8 @@ def run_participant(client: Any, preset: str, seed: int, *, trials: int = 4,
     body: dict[str, Any] = {"apply": True}
     if stages:
         body["stages"] = list(stages)
+    if mode:
+        body["mode"] = mode
     optimised = _job(client, client.post(f"/api/decoders/{decoder}/optimize", json=body))
     tuned = time.perf_counter()
     answer = client.post("/api/live/task", json={"decoder": decoder, "clock": "virtual",
@@ -106,6 +111,7 @@ def run_participant(client: Any, preset: str, seed: int, *, trials: int = 4,
     return {
         "preset": preset, "seed": seed, "session": rec["session"], "decoder": decoder,
         "median_trial": median,
+        "mode": optimised["mode"],
         "thresholds": optimised["thresholds"], "gains": optimised["gains"],
         "stages": optimised.get("stages"),
         "lag_s": task["result"]["lag_s"],
@@ -127,6 +133,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         rs = [r for r in runs if r["preset"] == preset]
         out[preset] = {
             "participants": [r["seed"] for r in rs],
+            "modes": sorted({r["mode"] for r in rs}),
             "kf": {m: float(np.median([r["median_trial"]["kf"][m] for r in rs]))
                    for m in METRICS},
             "current": {m: float(np.median([r["median_trial"]["current"][m] for r in rs]))
@@ -141,8 +148,9 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 def print_table(summary: dict[str, Any]) -> None:
     for preset, s in summary.items():
-        print(f"\n{preset}: participants {s['participants']} (median of each one's median "
-              "trial; change: median of the participants' own changes)")
+        print(f"\n{preset}: participants {s['participants']}, optimiser mode "
+              f"{', '.join(s['modes'])} (median of each one's median trial; change: median of "
+              "the participants' own changes)")
         print(f"  {'':17s} {'plain KF':>9s} {'in use':>9s} {'change':>8s}   {'paper (Fig. 8)':32s}"
               f" acceptance")
         for m in METRICS:
@@ -165,6 +173,8 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--stages", default="", help="output stages the optimiser tunes too "
                         "(comma-separated, e.g. gate)")
+    parser.add_argument("--mode", default=None, choices=("per_dof", "uniform", "gate"),
+                        help="the optimiser's mode (default: the API's, the gate mode)")
     args = parser.parse_args()
     stages = tuple(s for s in args.stages.split(",") if s)
 
@@ -182,7 +192,7 @@ def main() -> None:
                 with serve_in_thread(settings) as running, httpx.Client(
                         base_url=running.url, headers=running.headers, timeout=120) as client:
                     run = run_participant(client, preset, seed, trials=args.trials,
-                                          task_seed=seed, stages=stages)
+                                          task_seed=seed, stages=stages, mode=args.mode)
             m = run["median_trial"]
             print(f"{preset} {seed}: " + "  ".join(
                 f"{k} {m['kf'][k]:.3f} -> {m['current'][k]:.3f}" for k in METRICS)

@@ -33,7 +33,7 @@ def served(tmp_path_factory, session_bytes):
 def test_optimise_with_objective_stages_and_constraint(served):
     c, did = served
     r = c.post(f"/api/decoders/{did}/optimize", json={
-        "objective": "per-dof", "stages": ["latch", "competition"],
+        "mode": "per_dof", "objective": "per-dof", "stages": ["latch", "competition"],
         "max_intended_increase": 0.05, "protocol": "nested"})
     assert r.status_code == 202, r.text
     job = wait_job(c, r.json()["id"], timeout=300)

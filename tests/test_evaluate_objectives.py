@@ -54,6 +54,7 @@ def test_cli_names_are_the_librarys():
     assert cli_tuning.CRITERIA == optimize_module.CRITERIA
     assert cli_tuning.DEFAULT_CRITERION == optimize_module.DEFAULT_CRITERION
     assert cli_tuning.NESTED_TUNING == NESTED_TUNING
+    assert cli_tuning.MODES == optimize_module.MODES
 
 
 @pytest.mark.parametrize("objective", ["pooled", "per-dof"])
@@ -166,8 +167,9 @@ def test_cli_flags(tmp_path, session, capsys):
     session.save(path)
     decoder = tmp_path / "d.json"
     assert cli.main(["train", str(path), "-o", str(decoder)]) == 0
-    assert cli.main(["optimize", str(path), "-d", str(decoder), "--objective", "per-dof",
-                     "--stages", "latch,competition", "--max-intended-increase", "0.05"]) == 0
+    assert cli.main(["optimize", str(path), "-d", str(decoder), "--mode", "per_dof",
+                     "--objective", "per-dof", "--stages", "latch,competition",
+                     "--max-intended-increase", "0.05"]) == 0
     out = capsys.readouterr().out
     assert "per-dof objective" in out and "latch C" in out and "constraint" in out
     saved = json.loads(decoder.read_text())

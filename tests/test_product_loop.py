@@ -31,7 +31,7 @@ def run(tmp_path_factory):
                         job_executor="thread", live=True, viser_port=None)
     with serve_in_thread(settings) as running, httpx.Client(
             base_url=running.url, headers=running.headers, timeout=120) as client:
-        out = _bench().run_participant(client, "amputee-emg", 2100, trials=2, task_seed=3)
+        out = _bench().run_participant(client, "amputee-emg", 2100, trials=4, task_seed=3)
         session = client.get(f"/api/sessions/{out['session']}").json()
         out["session_row"] = session
         yield out
@@ -47,12 +47,15 @@ def test_the_recorded_session_has_the_training_phases(run):
 
 def test_tuning_makes_the_hand_better_in_the_task(run):
     kf, tuned = run["median_trial"]["kf"], run["median_trial"]["current"]
-    thresholds = np.asarray(run["thresholds"], dtype=float)
-    assert np.all(thresholds >= 0) and np.any(thresholds > 0.02)  # the optimiser thresholds
+    # The default optimisation (the gate mode): no dead zone, the gate tuned, the latch set.
+    assert run["mode"] == "gate"
+    assert np.all(np.asarray(run["thresholds"], dtype=float) == 0.0)
+    assert any(s > 0 for s in run["stages"]["gate"]) and set(run["stages"]["latch"]) == {30.0}
     # Less cross-talk and longer holds with the parameters in use than with the plain filter.
     assert tuned["unintended_rmse"] < kf["unintended_rmse"]
     assert tuned["hold_s"] > kf["hold_s"]
     assert tuned["hold_s"] > 0
-    # Intended movement: both conditions follow the targets (the size of the change is the
-    # benchmark's: docs/simulator.md).
+    # Intended movement: both follow the targets, and tuning costs it little (per-DOF
+    # thresholds and gains cost +49 % in the benchmark; the size is the benchmark's).
     assert 0 < kf["intended_rmse"] < 0.5 and 0 < tuned["intended_rmse"] < 0.5
+    assert tuned["intended_rmse"] < 1.25 * kf["intended_rmse"]

@@ -123,7 +123,7 @@ def test_the_api_serves_validates_and_tunes_it(offset_stage, tmp_path, session):
         assert r.status_code == 422 and NAME in r.text
         r = c.patch(f"/api/decoders/{did}/params/{dof}", json={"offzet": 0.1})
         assert r.status_code == 422
-        r = c.post(f"/api/decoders/{did}/optimize", json={"stages": [NAME]})
+        r = c.post(f"/api/decoders/{did}/optimize", json={"mode": "per_dof", "stages": [NAME]})
         assert r.status_code == 202, r.text
         job = wait_job(c, r.json()["id"], timeout=300)
         assert job["state"] == "done", job

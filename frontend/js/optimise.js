@@ -89,6 +89,9 @@ function renderProposal() {
     after && kf && kf !== before ? verdictBox("Proposed parameters against the plain KF", blocked(compare(kf, after)), { id: "optimise-verdict-kf" }) : null,
   ]);
   const parts = [`${result.objective_kind || "pooled"} objective`, `intended weight ${fmt(result.intended_weight, 3)}`];
+  if (result.mode === "gate") {
+    parts.push("movement gate and latch, no dead zone: offline the latch slows the recording's quick cued ramps, so these offline figures understate it; online, in the simulated blinded task, it cost about no intended movement and held longest (check it in the hand-matching task)");
+  }
   const c = result.constraint;
   if (c) {
     const limit = `intended within +${fmt(100 * c.max_intended_increase, 1)} % of the plain KF`;
@@ -143,14 +146,15 @@ async function optimise(button) {
       }
       maxIncrease = percent / 100;
     }
-    if (stages.length && mode !== "per_dof") throw new Error("Output stages are tuned per DOF: choose the per DOF mode.");
+    if (stages.length && mode === "uniform") throw new Error("Output stages are tuned per DOF: choose the movement gate or the per DOF mode.");
     proposal = null;
     renderProposal();
     bar.show(0, "queued");
     try {
       await settled();
       const protocol = $("#optimise-protocol").value;
-      const request = { mode, objective, stages, max_intended_increase: maxIncrease };
+      const request = { objective, stages, max_intended_increase: maxIncrease };
+      if (mode) request.mode = mode; // none: the server's recommendation for this decoder
       if (protocol) request.protocol = protocol;
       const job = await post(decoderPath("/optimize"), request);
       const done = await followJob(job, (j) => bar.show(j.progress ?? 0, j.message || j.state));

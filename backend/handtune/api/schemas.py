@@ -236,7 +236,12 @@ class DecoderOut(BaseModel):
 
 
 class OptimizeRequest(Strict):
-    mode: Literal["per_dof", "uniform"] = "per_dof"
+    mode: Literal["per_dof", "uniform", "gate"] | None = Field(None, description=(
+        "per_dof: thresholds and gains per DOF (the paper's offline optimum); uniform: one "
+        "threshold (the paper's online condition); gate: no dead zone, the movement gate "
+        "tuned per DOF and a latch (the best online on the simulated participants, "
+        "docs/simulator.md); default: gate when the decoder has its movement classifier, "
+        "else per_dof"))
     protocol: Literal["paper", "nested"] | None = Field(
         None, description="default: the decoder's protocol")
     intended_weight: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)

@@ -12,7 +12,7 @@ from typing import Any
 
 from ..decoder import stages as registry
 from ..session import load_session
-from .common import _number, _score_table
+from .common import CommandError, _number, _score_table
 
 # handtune.evaluate.optimize's OBJECTIVES and DEFAULT_OBJECTIVE (a test keeps them equal),
 # here so that building the parser (``handtune --help``) imports no scipy; the stages come
@@ -23,6 +23,7 @@ DEFAULT_OBJECTIVE = "pooled"
 CRITERIA = ("tuning", "cv", "cv-bound")
 DEFAULT_CRITERION = "cv-bound"
 NESTED_TUNING = ("inner", "training")
+MODES = ("per_dof", "uniform", "gate")  # handtune.evaluate.optimize's MODES, likewise
 
 
 def _stage_names(text: str) -> tuple[str, ...]:
@@ -153,11 +154,14 @@ def _cmd_optimize(args: argparse.Namespace) -> None:
     import numpy as np
 
     from ..decoder import Decoder
-    from ..evaluate import default_test_trials, optimize_decoder, split_trials
+    from ..evaluate import default_test_trials, optimize_decoder, recommended_mode, split_trials
 
+    if args.uniform and args.mode not in (None, "uniform"):
+        raise CommandError(f"--uniform and --mode {args.mode} contradict each other")
     session = load_session(args.session)
     path = Path(args.decoder)
     decoder = Decoder.from_json(path.read_text())
+    mode = "uniform" if args.uniform else args.mode or recommended_mode(decoder)
     trials = default_test_trials(decoder, session)  # refuses another session
     if np.isin(trials, decoder.train_trials_).all():  # trained on every trial
         trials = split_trials(session, args.seed)[1]
@@ -170,7 +174,7 @@ def _cmd_optimize(args: argparse.Namespace) -> None:
         decoder,
         session,
         trials,
-        mode="uniform" if args.uniform else "per_dof",
+        mode=mode,
         intended_weight=args.intended_weight,
         objective=args.objective,
         stages=args.stages,
@@ -283,7 +287,12 @@ def add_optimize_parser(commands: Any) -> None:
     p = commands.add_parser("optimize", help="optimise a decoder file's thresholds and gains")
     p.add_argument("session", metavar="SESSION.npz")
     p.add_argument("-d", "--decoder", required=True, metavar="DECODER.json")
-    p.add_argument("--uniform", action="store_true", help="one threshold for all DOFs")
+    p.add_argument("--mode", choices=MODES, default=None,
+                   help="per_dof (thresholds and gains), uniform (one threshold) or gate (no "
+                        "dead zone: the movement gate and a latch); default: gate for a "
+                        "decoder with its movement classifier, else per_dof")
+    p.add_argument("--uniform", action="store_true", help="one threshold for all DOFs "
+                   "(--mode uniform)")
     p.add_argument(
         "--seed",
         type=int,

@@ -19,6 +19,7 @@ from .optimize import (
     OptimizationResult,
     optimize_decoder,
     optimize_parameters,
+    recommended_mode,
 )
 from .protocol import (
     PROTOCOLS,
@@ -52,6 +53,7 @@ __all__ = [
     "intended_rmse",
     "optimize_decoder",
     "optimize_parameters",
+    "recommended_mode",
     "score_output",
     "split_trials",
     "trial_rmse",

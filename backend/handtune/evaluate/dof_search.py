@@ -64,7 +64,12 @@ from .stage_tuning import _tune_coupled, _tune_stages, per_dof_stages
 THRESHOLD_BOUNDS = (0.0, 0.5)
 GAIN_BOUNDS = (0.5, 3.0)
 XATOL = 1e-3
-MODES = ("per_dof", "uniform")
+MODES = ("per_dof", "uniform", "gate")
+# The gate mode (issue 24): no dead zone (thresholds 0, gains 1), the movement gate tuned per
+# DOF, and a latch of this C on every DOF. The latch is set, not searched: it damps the jitter
+# a person holding a target sees, which the cued training trials cannot show (their search
+# turns it off); C 30 is the closed-loop measurement's (docs/simulator.md, "The gate mode").
+GATE_MODE_LATCH = 30.0
 
 
 def _check_bounds(name: str, bounds: tuple[float, float], low: float, high: float) -> None:
@@ -179,8 +184,10 @@ def optimize_parameters(
 
     Args:
         scorer: the trained decoder's cached decoding and its scored trials.
-        mode: ``"per_dof"`` (t⁺, t⁻, g⁺, g⁻ of each DOF in turn) or ``"uniform"`` (one
-            threshold for every DOF and direction; gains stay at their defaults).
+        mode: ``"per_dof"`` (t⁺, t⁻, g⁺, g⁻ of each DOF in turn), ``"uniform"`` (one
+            threshold for every DOF and direction; gains stay at their defaults) or
+            ``"gate"`` (no dead zone: thresholds 0 and gains 1, the movement gate and
+            ``stages`` tuned per DOF, a latch of :data:`GATE_MODE_LATCH` unless tuned).
         intended_weight, unintended_weight: w_i, w_u of the objective (>= 0).
         threshold_bounds, gain_bounds: search intervals.
         xatol: absolute tolerance of each Brent search.
@@ -190,7 +197,7 @@ def optimize_parameters(
         progress: called as ``progress(fraction, message)`` after each search.
         objective: ``"pooled"`` or ``"per-dof"`` (:mod:`.objective`).
         stages: output stages to tune per DOF after its gains (names from :data:`STAGES`;
-            per_dof mode only).
+            per_dof and gate modes).
 
     Returns:
         The parameters, starting from the MKF defaults of ``scorer.decoder.cued_``.
@@ -198,9 +205,11 @@ def optimize_parameters(
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
     objective = check_objective(objective)
+    if mode == "gate":
+        stages = ("gate",) + tuple(s for s in stages if s != "gate")
     stages = check_stages(stages)
-    if stages and mode != "per_dof":
-        raise ValueError("stages: tuned per DOF; use mode 'per_dof'")
+    if stages and mode == "uniform":
+        raise ValueError("stages: tuned per DOF; use mode 'per_dof' or 'gate'")
     if (
         intended_weight < 0
         or unintended_weight < 0
@@ -214,6 +223,9 @@ def optimize_parameters(
     started = time.perf_counter()
     cued = np.asarray(scorer.decoder.cued_, dtype=bool)
     thresholds, gains = default_parameters(cued)
+    searched = mode != "gate"  # the gate mode searches no threshold or gain
+    if not searched:
+        thresholds[cued] = 0.0
     n_dofs = len(cued)
     arrays = {name: np.full(n_dofs, registry.get(name).fill) for name in stages} or None
     coef = scorer.coefficients(intended_weight, unintended_weight, objective)
@@ -240,13 +252,14 @@ def optimize_parameters(
     else:
         names = scorer.aligned.dof_names
         per_dof = per_dof_stages(stages)  # the others couple the DOFs: tuned after all
-        n_searches = max(int(cued.sum()) * 2 + len(per_dof) * int(cued.any(axis=1).sum()), 1)
+        n_searches = max(int(cued.sum()) * 2 * searched
+                         + len(per_dof) * int(cued.any(axis=1).sum()), 1)
         done = 0
         reference = scorer.state(gains)
         for d in np.flatnonzero(cued.any(axis=1)):
             c = coef[:, d]
             x_windows = reference[index, d]
-            for j in np.flatnonzero(cued[d]):
+            for j in np.flatnonzero(cued[d]) if searched else ():
                 term = _DirectionTerm(scorer, d, j, x_windows, thresholds[d], gains[d], c)
                 limit = threshold_limit(reach.peak(reference[:, d], d, j), gains[d, j],
                                         reach.required[d, j])
@@ -256,7 +269,7 @@ def optimize_parameters(
                 done += 1
                 report(done / n_searches, f"{names[d]} threshold {'+-'[j]} {thresholds[d, j]:.3f}")
             recursion = scorer.column_recursion(d, reference)
-            for j in np.flatnonzero(cued[d]):
+            for j in np.flatnonzero(cued[d]) if searched else ():
                 gain_term = _GainTerm(
                     scorer,
                     d,
@@ -295,9 +308,12 @@ def optimize_parameters(
                 f"{name} {np.round(arrays[name], 3).tolist()}" for name in stages
                 if name not in per_dof))
 
+    if mode == "gate" and "latch" not in stages:
+        arrays = {**(arrays or {}), "latch": np.full(n_dofs, GATE_MODE_LATCH)}
+        arrays = {name: arrays[name] for name in registry.names() if name in arrays}
     # The search bounds above use the held-out states of each DOF's turn; a full decode
     # (with the stages) decides, and whatever still falls short is changed as little as needed.
-    if mode == "per_dof":  # uniform mode keeps its one threshold and the default gains
+    if mode != "uniform":  # uniform mode keeps its one threshold and the default gains
         thresholds, gains, arrays, _ = ensure_reachable(
             scorer, reach, thresholds, gains, arrays, gain_bounds)
     output = scorer.output(thresholds, gains, stages=arrays)

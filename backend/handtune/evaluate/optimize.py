@@ -39,6 +39,7 @@ from .constrained import (
 )
 from .dof_search import (
     GAIN_BOUNDS,
+    GATE_MODE_LATCH,
     MODES,
     THRESHOLD_BOUNDS,
     XATOL,
@@ -71,6 +72,7 @@ __all__ = [
     "DEFAULT_OBJECTIVE",
     "FALLBACKS",
     "GAIN_BOUNDS",
+    "GATE_MODE_LATCH",
     "MODES",
     "OBJECTIVES",
     "THRESHOLD_BOUNDS",
@@ -83,8 +85,20 @@ __all__ = [
     "optimize_constrained",
     "optimize_decoder",
     "optimize_parameters",
+    "recommended_mode",
     "stage_names",
 ]
+
+
+def recommended_mode(decoder: Decoder) -> str:
+    """The optimiser's mode when none is asked for: ``"gate"`` (no dead zone, the movement
+    gate and a latch) for a decoder with its movement classifier, else the paper's
+    ``"per_dof"``. Measured online on fresh simulated participants (docs/simulator.md, "The
+    gate mode"): the per-DOF thresholds and gains cost +49 % intended error in the task, the
+    gate mode about none, with a larger unintended cut and longer holds."""
+    from ..decoder.step import provided_inputs
+
+    return "gate" if "activity" in provided_inputs(decoder) else "per_dof"
 
 
 @one_blas_thread

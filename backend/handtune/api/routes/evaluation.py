@@ -13,6 +13,8 @@ from fastapi.responses import JSONResponse
 
 from ... import services
 from ...decoder import default_parameters
+from ...decoder import stages as registry
+from ...decoder.step import provided_inputs
 from ...params import with_arrays
 from ...store import Store
 from .. import work
@@ -33,6 +35,19 @@ def _inputs(store: Store, decoder_id: str) -> tuple[dict, str, str]:
     return info, str(store.session_path(info["session"])), str(store.decoder_path(decoder_id))
 
 
+def _check_stage_inputs(store: Store, decoder_id: str, mode: str, stages: list[str]) -> None:
+    """422 before a job for a stage the decoder has nothing to run on (the gate of a decoder
+    file older than its classifier)."""
+    tuned = ["gate"] * (mode == "gate") + list(stages)
+    provided = provided_inputs(store.decoder_model(decoder_id))
+    lacking = [s for s in tuned if not set(registry.get(s).inputs) <= set(provided)]
+    if lacking:
+        field = "mode" if mode == "gate" and "gate" in lacking else "stages"
+        raise ApiError(422, f"{field}: this decoder has no movement classifier for "
+                            f"{', '.join(dict.fromkeys(lacking))} (trained before it); retrain "
+                            "it, or use mode per_dof without those stages")
+
+
 @router.post("/api/decoders/{decoder_id}/optimize", status_code=202, response_model=Job)
 def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: JobsDep,
              actor: ActorDep) -> JSONResponse:
@@ -42,12 +57,20 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
     otherwise apply it with ``POST .../params/apply {"job": id}``."""
     info, session_path, decoder_path = _inputs(store, decoder_id)
     protocol = body.protocol or info.get("protocol") or "paper"
-    if body.stages and body.mode != "per_dof":
-        raise ApiError(422, "stages: output stages are tuned per DOF; use mode per_dof")
+    if body.mode is None:
+        from ...evaluate.optimize import recommended_mode  # scipy: not at the server's start
+
+        mode = recommended_mode(store.decoder_model(decoder_id))
+    else:
+        mode = body.mode
+    if body.stages and mode == "uniform":
+        raise ApiError(422, "stages: output stages are tuned per DOF; use mode per_dof or gate")
+    _check_stage_inputs(store, decoder_id, mode, body.stages)
     current = store.params(decoder_id)
     thresholds, gains, _, _ = current.arrays()
     # The version it starts from: applying never overwrites a change made after it.
-    request = {**body.model_dump(), "protocol": protocol, "params_version": current.version}
+    request = {**body.model_dump(), "mode": mode, "protocol": protocol,
+               "params_version": current.version}
     job = store.create_job("optimize", decoder_id, request)
     seed = info.get("seed") or 0
 
@@ -58,7 +81,7 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
         value["applied_version"] = None
         value["params_version"] = current.version
         if body.apply:
-            label = f"optimize job {job['id']} ({body.mode}, {protocol})"
+            label = f"optimize job {job['id']} ({mode}, {protocol})"
             try:
                 value["applied_version"] = services.apply_parameters(
                     store, decoder_id, value["thresholds"], value["gains"], actor=actor.name,
@@ -69,7 +92,7 @@ def optimize(decoder_id: str, body: OptimizeRequest, store: StoreDep, jobs: Jobs
                 value["conflict"] = exc.to_dict()
         store.finish_job(job["id"], value)
 
-    jobs.submit(job["id"], work.optimize, session_path, decoder_path, body.mode, protocol,
+    jobs.submit(job["id"], work.optimize, session_path, decoder_path, mode, protocol,
                 int(seed), body.intended_weight, body.unintended_weight, thresholds.tolist(),
                 gains.tolist(), body.objective, list(body.stages), body.max_intended_increase,
                 current.tuned_stages(), body.criterion, body.nested_tuning, on_done=on_done)
