@@ -90,7 +90,7 @@ function renderProposal() {
   ]);
   const parts = [`${result.objective_kind || "pooled"} objective`, `intended weight ${fmt(result.intended_weight, 3)}`];
   if (result.mode === "gate") {
-    parts.push("movement gate and latch, no dead zone: offline the latch slows the recording's quick cued ramps, so these offline figures understate it; online, in the simulated blinded task, it cost about no intended movement and held longest (check it in the hand-matching task)");
+    parts.push("movement gate and latch, no dead zone: offline the latch slows the recording's quick cued ramps, so the intended error here overstates what it costs online, where in the simulated blinded task it cost about none and held longest (check it in the hand-matching task)");
   }
   const c = result.constraint;
   if (c) {
