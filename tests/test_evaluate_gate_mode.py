@@ -148,3 +148,19 @@ def test_a_decoder_older_than_the_gate_gets_the_paper_and_refuses_the_gate(tmp_p
         job = wait_job(c, c.post(f"/api/decoders/{did}/optimize", json={}).json()["id"],
                        timeout=300)
         assert job["state"] == "done" and job["result"]["mode"] == "per_dof"
+
+
+def test_under_an_intended_limit_the_set_latch_is_what_the_limit_cannot_hold(simulated):
+    # The latch the gate mode sets costs intended error on the recorded cues by itself, so a
+    # 5 % limit is not met with it (the page then points at searching it); searched, it is.
+    session, decoder, _ = simulated
+    from handtune.evaluate import optimize_decoder
+
+    test = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
+    set_latch = optimize_decoder(decoder, session, test, mode="gate", max_intended_increase=0.05)
+    assert set_latch.constraint["fallback"] == "limit-not-met"
+    assert set_latch.constraint["intended_change"] > 0.05
+    searched = optimize_decoder(decoder, session, test, mode="gate", stages=("latch",),
+                                max_intended_increase=0.05)
+    assert searched.constraint["met"] and searched.constraint["fallback"] is None
+    assert searched.constraint["predicted"]["unintended_change"] < -0.3

@@ -100,6 +100,7 @@ function renderProposal() {
         `, ${c.met_on_scored ? "met" : "not met"} on the test trials (${fmt(100 * c.intended_change_on_scored, 1)} %)`));
     if (c.fallback === "no-unintended-cut") parts.push("no proposal within the limit is predicted to cut unintended movement: this is the least bad one, not a better one");
     if (c.fallback === "limit-not-met") parts.push("no proposal is predicted to stay within the limit: this is the closest to it");
+    if (c.fallback === "limit-not-met" && result.mode === "gate") parts.push("the gate mode's latch (set, not searched) costs about 8–10 % intended error offline by itself: tick the latching filter under Output stages to have it searched within the limit instead");
   }
   // Every proposal: what the cross-validation predicts on new trials, and what the test
   // trials measured (honest only when the search never saw them: the nested protocol).
