@@ -164,3 +164,18 @@ def test_under_an_intended_limit_the_set_latch_is_what_the_limit_cannot_hold(sim
                                 max_intended_increase=0.05)
     assert searched.constraint["met"] and searched.constraint["fallback"] is None
     assert searched.constraint["predicted"]["unintended_change"] < -0.3
+
+
+def test_the_gate_mode_keeps_every_cued_movement_reachable_and_says_what_it_raised():
+    # DOF 2 responds a thirtieth as much: gain 1 cannot reach its cue, so reach raises its
+    # gains (one past the searched 3, reported) and backs the set latch off where it bites.
+    from test_evaluate_reach import weak_session
+
+    session = weak_session(strength=0.03, seed=1)
+    decoder, _, test = fit_on_split(session, channels=24, seed=0)
+    gated = optimize_parameters(TrialScorer(decoder, session, test), mode="gate")
+    assert gated.reachable
+    assert (gated.thresholds == 0).all() and (gated.gains[2] > 1.5).all()
+    assert [(b["dof"], b["bound"]) for b in gated.on_bounds] == [(decoder.dof_names_[2],
+                                                                  "widened")]
+    assert not np.all(gated.stage_arrays["latch"] == GATE_MODE_LATCH)

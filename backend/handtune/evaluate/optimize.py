@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..decoder import Decoder
+from ..decoder.step import provided_inputs
 from ..decoder.threads import one_blas_thread
 from ..session import Session
 from .brent import (
@@ -96,8 +97,6 @@ def recommended_mode(decoder: Decoder) -> str:
     ``"per_dof"``. Measured online on fresh simulated participants (docs/simulator.md, "The
     gate mode"): the per-DOF thresholds and gains cost +49 % intended error in the task, the
     gate mode about none, with a larger unintended cut and longer holds."""
-    from ..decoder.step import provided_inputs
-
     return "gate" if "activity" in provided_inputs(decoder) else "per_dof"
 
 

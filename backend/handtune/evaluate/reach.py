@@ -129,7 +129,8 @@ def bound_report(thresholds: np.ndarray, gains: np.ndarray, cued: np.ndarray,
     """Every searched parameter that ended on its search interval's bound: ``{"dof",
     "direction", "parameter" ("threshold"/"gain"), "value", "bound" ("low"/"high", or
     "widened": a gain raised past the interval for reach), "effect"}``, ``effect`` saying what it does to that direction (its dead zone, whether it
-    still reaches its cue). Gains are not searched in uniform mode."""
+    still reaches its cue). Gains are searched in per_dof mode only; a gain raised past the
+    interval for reach is reported in the gate mode too."""
     reach_of = {(r["dof"], r["direction"]): r for r in reach or ()}
     rows = []
     for d, j in zip(*np.nonzero(np.asarray(cued, dtype=bool))):
@@ -143,7 +144,7 @@ def bound_report(thresholds: np.ndarray, gains: np.ndarray, cued: np.ndarray,
         checks = [("threshold", t, threshold_bounds)]
         if mode == "per_dof":
             checks.append(("gain", g, gain_bounds))
-        if mode == "per_dof" and g > gain_bounds[1] + 1e-9:
+        if mode != "uniform" and g > gain_bounds[1] + 1e-9:
             rows.append({"dof": dof_names[d], "direction": direction, "parameter": "gain",
                          "value": round(g, 4), "bound": "widened",
                          "effect": f"raised past the searched {gain_bounds[1]:g} so that the "
