@@ -8,9 +8,10 @@ This process is pinned to CPU 0 with one BLAS thread. Measured, wall time:
 
 1. **Task**: ``LiveService().start_task(..., clock="virtual")`` (what ``POST /api/live/task``
    with ``clock: virtual`` runs in the live process): 16 movements x ``--trials`` x 2
-   conditions (plain KF, the uniform optimal threshold), 7 s targets, 1 s rest, the
-   closed-loop participant (:class:`handtune.live.SimulatorSource`) of amputee-emg seed 1000
-   and a decoder of its standard session.
+   conditions (plain KF against the uniform optimal threshold, ``task``, and against the
+   optimiser's default, the gate mode with its movement gate and latch, ``task-gate``), 7 s
+   targets, 1 s rest, the closed-loop participant (:class:`handtune.live.SimulatorSource`)
+   of amputee-emg seed 1000 and a decoder of its standard session.
 2. **Recording**: ``SignalService().record(..., clock="virtual")`` (what ``POST
    /api/recordings`` with ``clock: virtual`` runs): the standard training session (13
    movements x 4, the phases of ``handtune.movements.TRAINING``), the participant mimicking
@@ -39,21 +40,22 @@ def _pin() -> None:
         pass
 
 
-def task_speed(trials: int) -> tuple[float, float, int]:
-    """(simulated s, wall s, n trials) of one virtual task."""
+def task_speed(trials: int, mode: str = "uniform") -> tuple[float, float, int]:
+    """(simulated s, wall s, n trials) of one virtual task: the plain KF against the
+    optimiser's result in ``mode``."""
     from handtune.evaluate import fit_on_split, optimize_decoder
     from handtune.live import LiveParams, LiveService, SimulatorSource, TaskConfig
     from handtune.simulate import MOVEMENTS_16, Participant, simulate_session
 
     session = simulate_session("amputee-emg", 1000)
     decoder, _, test = fit_on_split(session, seed=1000)
-    uniform = optimize_decoder(decoder, session, test, mode="uniform")
+    tuned = optimize_decoder(decoder, session, test, mode=mode)
     n = len(decoder.dof_names_)
     params = {"kf": LiveParams.kalman(n),
-              "uniform": LiveParams.build(uniform.thresholds, uniform.gains)}
+              mode: LiveParams.build(tuned.thresholds, tuned.gains, stages=tuned.stage_arrays)}
     config = TaskConfig(
         movements=tuple((label, tuple(float(v) for v in d)) for label, d in MOVEMENTS_16),
-        trials=trials, conditions=("kf", "uniform"), seed=1)
+        trials=trials, conditions=("kf", mode), seed=1)
     participant = Participant.from_preset("amputee-emg", 1000)
     service = LiveService()
     begun = time.perf_counter()
@@ -98,6 +100,7 @@ def main() -> None:
     args = parser.parse_args()
     _pin()
     for name, measure in (("task", lambda: task_speed(args.trials)),
+                          ("task-gate", lambda: task_speed(args.trials, "gate")),
                           ("recording", recording_speed)):
         runs = [measure() for _ in range(args.repeats)]
         simulated, wall, n = min(runs, key=lambda r: r[1])

@@ -284,7 +284,7 @@ def add_evaluate_parser(commands: Any) -> None:
 
 def add_optimize_parser(commands: Any) -> None:
     """Register ``handtune optimize``."""
-    p = commands.add_parser("optimize", help="optimise a decoder file's thresholds and gains")
+    p = commands.add_parser("optimize", help="optimise a decoder file's parameters (thresholds, gains, stages)")
     p.add_argument("session", metavar="SESSION.npz")
     p.add_argument("-d", "--decoder", required=True, metavar="DECODER.json")
     p.add_argument("--mode", choices=MODES, default=None,
