@@ -330,9 +330,16 @@ def simulate_session(api: httpx.Client, **changes) -> dict:
     return r.json()
 
 
+def _simulated(session: dict) -> bool:
+    """Whether a stored session was simulated (its simulator is then the participant of a
+    live loop or task on its decoders)."""
+    return bool((session.get("meta") or {}).get("generator"))
+
+
 def ensure_session(api: httpx.Client) -> dict:
-    """The store's first session, simulated when there is none."""
-    sessions = api.get("/api/sessions").json()
+    """The store's first simulated session, simulated when there is none (a worker's store
+    also holds what other test files uploaded or recorded there before)."""
+    sessions = [s for s in api.get("/api/sessions").json() if _simulated(s)]
     return sessions[0] if sessions else simulate_session(api)
 
 
@@ -348,6 +355,18 @@ def ensure_decoder(api: httpx.Client) -> dict:
     """The newest decoder (the one the page opens on), trained when there is none."""
     decoders = api.get("/api/decoders").json()
     return decoders[-1] if decoders else train_decoder(api, ensure_session(api)["id"])
+
+
+def ensure_simulated_decoder(api: httpx.Client) -> dict:
+    """The newest decoder (the one the page opens on) when it was trained on a simulated
+    session (a virtual task's participant is that session's simulator), else a new one
+    trained on a new simulated session, then the newest: which decoders a worker's store
+    holds depends on which test files ran there before."""
+    decoders = api.get("/api/decoders").json()
+    if decoders and decoders[-1]["session"] is not None and _simulated(
+            api.get(f"/api/sessions/{decoders[-1]['session']}").json()):
+        return decoders[-1]
+    return train_decoder(api, ensure_session(api)["id"])
 
 
 def start_live(api: httpx.Client, decoder_id: str) -> dict:
@@ -423,6 +442,7 @@ __all__ = [
     "dashboard",
     "ensure_decoder",
     "ensure_session",
+    "ensure_simulated_decoder",
     "frame_image",
     "free_port",
     "give_reason",

@@ -18,7 +18,7 @@ from browser_support import (  # noqa: F401 - fixtures
     SCREENSHOTS,
     api,
     browser,
-    ensure_decoder,
+    ensure_simulated_decoder,
     live_server,
     open_dashboard,
     screenshot,
@@ -73,7 +73,7 @@ def run_task(api, did: str) -> dict:  # noqa: F811 - fixture name
 
 
 def test_the_report_view_and_its_pdf(browser, live_server, api):  # noqa: F811
-    decoder = ensure_decoder(api)
+    decoder = ensure_simulated_decoder(api)
     did = decoder["id"]
     session = api.get(f"/api/sessions/{decoder['session']}").json()
     # a history worth reading (who, when, why) and a task with its statistics
