@@ -54,8 +54,14 @@ def test_optimise_and_apply(browser, live_server, api):  # noqa: F811 - fixtures
     with open_dashboard(browser, live_server) as dashboard:
         page = dashboard.page
         hand_off(page)
+        # the recommended mode is preselected and sends no mode: the server's gate mode
+        expect(page.locator('input[name="optimise-mode"][value=""]')).to_be_checked()
         page.click("#optimise-button")
         expect(page.locator("#optimise-result")).to_be_visible(timeout=60_000)
+        expect(page.locator("#optimise-table caption")).to_contain_text("(gate")
+        expect(page.locator("#optimise-summary")).to_contain_text(
+            "movement gate and latch, no dead zone")
+        expect(page.locator(".stage-row").first).to_contain_text("latching filter 30")
         page.locator("#optimise-card").scroll_into_view_if_needed()
         screenshot(page, "tune-optimise", docs=True)
         version_before = api.get(f"/api/decoders/{did}/params").json()["version"]
@@ -66,6 +72,9 @@ def test_optimise_and_apply(browser, live_server, api):  # noqa: F811 - fixtures
         assert history[-1]["version"] == version_before + 1
         assert history[-1]["source"] == "optimiser" and history[-1]["changes"]
         assert history[-1]["reason"] == reason and "optimisation job" in reason
+        in_use = api.get(f"/api/decoders/{did}/params").json()["dofs"]
+        assert [d["latch"] for d in in_use] == [30.0] * len(in_use)
+        assert all(d["threshold"] == {"pos": 0.0, "neg": 0.0} for d in in_use)
         expect(page.locator("#tune-version")).to_contain_text(f"version {version_before + 1}")
         dashboard.check_no_errors()
 
