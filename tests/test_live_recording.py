@@ -7,6 +7,8 @@ and the hand shared with the live loop."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -34,8 +36,9 @@ def _record(svc, spec, config, tmp_path, **kwargs):
 
 
 def _finish(svc, ident, timeout=600):
+    # the whole state as text on failure (pytest shortens an object's repr in the message)
     assert wait_for(lambda: svc.recording(ident)["state"] in ("saved", "failed", "cancelled"),
-                    timeout, 0.05), svc.recording(ident)
+                    timeout, 0.05), json.dumps(svc.recording(ident), default=str)
     return svc.recording(ident)
 
 
