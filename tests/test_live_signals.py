@@ -261,10 +261,10 @@ def test_the_live_loop_decodes_an_lsl_raw_stream(tmp_path):
         assert wait_for(lambda: arrived() is not None, 30), (sent, loop.source.streams.stats())
         stats = arrived()
         # The streams are aligned on their first stamps as each inlet's clock correction
-        # (estimated apart) puts them: on a busy machine the two estimates differ by up to
-        # ~1 ms, more than the sender's 0.1 ms lead of the neural stream, and the earlier
-        # stream's first samples are then skipped; the first frame is then never complete
-        # in it (nothing comes after the 45th frame here). Never more than that frame.
+        # (estimated apart) puts them; closer than ALIGN_TOLERANCE_S (2 ms) they start
+        # together. Should the estimates still differ by more, the earlier stream's first
+        # samples are skipped and the first frame is never complete in it (nothing comes
+        # after the 45th frame here). Never more than that frame.
         skipped = {k: s["skipped_for_alignment"] for k, s in stats.items()}
         assert all(n < stats[k]["rate_hz"] / 30 for k, n in skipped.items()), stats
         whole = 45 if not any(skipped.values()) else 44

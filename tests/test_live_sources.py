@@ -161,3 +161,24 @@ def test_lsl_loopback_features_in_commands_out():
     assert len(commands) >= len(frames)
     np.testing.assert_array_equal(received_arr[-1], [0.0, 0.0])  # stopped at rest
     del feature_outlet
+
+
+def test_raw_streams_align_on_their_first_stamps_beyond_the_clock_corrections_noise():
+    # Two raw streams of one sender: 10 ms apart, the earlier one's first 10 ms are skipped;
+    # 1 ms apart (two inlets' clock corrections, estimated apart, differ so much under load)
+    # they start together and no real sample is thrown away.
+    from types import SimpleNamespace
+
+    from handtune.signals.lsl_inlets import ALIGN_TOLERANCE_S, LslRawStreams
+
+    def inlet(first_ts, rate_hz):
+        return SimpleNamespace(first_ts=first_ts, skip=None,
+                               stream=SimpleNamespace(rate_hz=rate_hz))
+
+    streams = LslRawStreams(stream_type="x")
+    for lead_s, skips in ((0.010, (0, 20)), (0.001, (0, 0)), (ALIGN_TOLERANCE_S, (0, 0)),
+                          (0.0021, (0, 4)), (-0.010, (300, 0))):
+        neural, emg = inlet(100.0 + lead_s, 30000.0), inlet(100.0, 2000.0)
+        streams._inlets = [neural, emg]
+        streams._align()
+        assert (neural.skip, emg.skip) == skips, lead_s

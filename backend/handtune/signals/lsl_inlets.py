@@ -25,6 +25,12 @@ NEURAL_MIN_RATE_HZ = 10000.0  # raw neural voltage (30 kHz normally)
 MAX_EMG_CHANNELS = 32
 MAX_NEURAL_ELECTRODES = 512
 BUFFER_S = 30  # seconds each inlet buffers (liblsl drops the oldest beyond)
+# Streams whose first stamps are closer than this start together. Each inlet's clock
+# correction is estimated on its own, and on a busy machine two inlets of one sender differ
+# by up to ~1 ms: aligning finer follows that noise and throws away real samples of one
+# stream (and, in a lock-step sender, the first frame never completes). 2 ms is 6 % of a
+# feature frame.
+ALIGN_TOLERANCE_S = 0.002
 KINDS = ("neural", "emg")  # column order of the features
 
 
@@ -310,7 +316,8 @@ class LslRawStreams:
     def _align(self) -> None:
         start = max(float(i.first_ts) for i in self._inlets)
         for inlet in self._inlets:
-            inlet.skip = max(round((start - float(inlet.first_ts)) * inlet.stream.rate_hz), 0)
+            early = start - float(inlet.first_ts)
+            inlet.skip = round(early * inlet.stream.rate_hz) if early > ALIGN_TOLERANCE_S else 0
 
     def stats(self) -> dict[str, Any]:
         return {i.stream.kind: {"name": i.stream.name, "rate_hz": i.stream.rate_hz,
