@@ -163,6 +163,8 @@ def print_table(summary: dict[str, Any]) -> None:
 
 
 def main() -> None:
+    from handtune.cli.tuning import MODES  # the optimiser's (numpy only: no scipy yet)
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--participants", type=int, default=6)
     parser.add_argument("--presets", default=",".join(PRESETS))
@@ -173,7 +175,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--stages", default="", help="output stages the optimiser tunes too "
                         "(comma-separated, e.g. gate)")
-    parser.add_argument("--mode", default=None, choices=("per_dof", "uniform", "gate"),
+    parser.add_argument("--mode", default=None, choices=MODES,
                         help="the optimiser's mode (default: the API's, the gate mode)")
     args = parser.parse_args()
     stages = tuple(s for s in args.stages.split(",") if s)

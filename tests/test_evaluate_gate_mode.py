@@ -65,12 +65,21 @@ def test_the_modes_are_checked(simulated):
         optimize_parameters(scorer, mode="gated")
 
 
+def scorer_trials(decoder, session):
+    return np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
+
+
 def test_the_recommended_mode_needs_the_movement_classifier(simulated):
-    _, decoder, _ = simulated
+    session, decoder, _ = simulated
     assert recommended_mode(decoder) == "gate"
     older = copy.copy(decoder)
     older.gate_ = None  # a decoder file from before the gate
     assert recommended_mode(older) == "per_dof"
+    # asked for anyway, the gate mode says why it cannot (not a proposal without its gate)
+    scorer = TrialScorer(older, session, scorer_trials(decoder, session))
+    for request in ({"mode": "gate"}, {"stages": ("gate",)}):
+        with pytest.raises(ValueError, match="gate: this decoder has no activity to act on"):
+            optimize_parameters(scorer, **request)
 
 
 def test_the_api_default_is_the_gate_mode_and_the_paper_is_one_word_away(tmp_path, simulated):
@@ -143,7 +152,8 @@ def test_a_decoder_older_than_the_gate_gets_the_paper_and_refuses_the_gate(tmp_p
                             ({"mode": "per_dof", "stages": ["latch", "gate"]}, "stages")):
             r = c.post(f"/api/decoders/{did}/optimize", json=body)
             assert r.status_code == 422, (body, r.text)
-            assert f"{field}: this decoder has no movement classifier for gate" in r.text
+            assert f"{field}: this decoder has no activity to act on" in r.text
+            assert "movement gate" in r.text
         assert c.get("/api/jobs", params={"kind": "optimize"}).json() == []  # no job made
         job = wait_job(c, c.post(f"/api/decoders/{did}/optimize", json={}).json()["id"],
                        timeout=300)
@@ -156,7 +166,7 @@ def test_under_an_intended_limit_the_set_latch_is_what_the_limit_cannot_hold(sim
     session, decoder, _ = simulated
     from handtune.evaluate import optimize_decoder
 
-    test = np.setdiff1d(np.arange(session.n_trials), decoder.train_trials_)
+    test = scorer_trials(decoder, session)
     set_latch = optimize_decoder(decoder, session, test, mode="gate", max_intended_increase=0.05)
     assert set_latch.constraint["fallback"] == "limit-not-met"
     assert set_latch.constraint["intended_change"] > 0.05

@@ -210,6 +210,9 @@ def optimize_parameters(
     stages = check_stages(stages)
     if stages and mode == "uniform":
         raise ValueError("stages: tuned per DOF; use mode 'per_dof' or 'gate'")
+    lacking = registry.lacking_input(stages, scorer.inputs)  # else it would stay off unsaid
+    if lacking is not None:
+        raise ValueError(f"{lacking[0].name}: {registry.no_input(*lacking)}")
     if (
         intended_weight < 0
         or unintended_weight < 0

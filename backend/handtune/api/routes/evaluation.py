@@ -39,13 +39,10 @@ def _check_stage_inputs(store: Store, decoder_id: str, mode: str, stages: list[s
     """422 before a job for a stage the decoder has nothing to run on (the gate of a decoder
     file older than its classifier)."""
     tuned = ["gate"] * (mode == "gate") + list(stages)
-    provided = provided_inputs(store.decoder_model(decoder_id))
-    lacking = [s for s in tuned if not set(registry.get(s).inputs) <= set(provided)]
-    if lacking:
-        field = "mode" if mode == "gate" and "gate" in lacking else "stages"
-        raise ApiError(422, f"{field}: this decoder has no movement classifier for "
-                            f"{', '.join(dict.fromkeys(lacking))} (trained before it); retrain "
-                            "it, or use mode per_dof without those stages")
+    lacking = registry.lacking_input(tuned, provided_inputs(store.decoder_model(decoder_id)))
+    if lacking is not None:
+        field = "mode" if mode == "gate" and lacking[0].name == "gate" else "stages"
+        raise ApiError(422, f"{field}: {registry.no_input(*lacking)}")
 
 
 @router.post("/api/decoders/{decoder_id}/optimize", status_code=202, response_model=Job)

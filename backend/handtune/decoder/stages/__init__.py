@@ -11,6 +11,7 @@ import importlib
 from .batch import (
     active_dofs,
     check_inputs,
+    lacking_input,
     missing_input,
     modify_varying,
     no_input,
@@ -62,6 +63,7 @@ __all__ = [
     "check_inputs",
     "get",
     "halving",
+    "lacking_input",
     "missing_input",
     "modify_varying",
     "names",

@@ -6,12 +6,12 @@ inputs it reads (:attr:`~.registry.Stage.inputs`). Numpy only: the home runtime 
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Iterable, Mapping
 
 import numpy as np
 
 from ..modify import modify
-from .registry import Stage, stages
+from .registry import Stage, get, stages
 
 
 def staged_thresholds(x: np.ndarray, thresholds: np.ndarray, gains: np.ndarray,
@@ -76,6 +76,16 @@ def check_inputs(arrays: Mapping[str, np.ndarray] | None, provided: Collection[s
     if missing is not None:
         stage, _, name = missing
         raise ValueError(f"{stage.name}: {no_input(stage, name)}")
+
+
+def lacking_input(names: Iterable[str], provided: Collection[str]) -> tuple[Stage, str] | None:
+    """(stage, input) of the first of the stages ``names`` (to be tuned, say) that reads an
+    input the decoder does not provide; None when it provides all they read."""
+    for stage in map(get, names):
+        for name in stage.inputs:
+            if name not in provided:
+                return stage, name
+    return None
 
 
 def no_input(stage: Stage, name: str) -> str:
