@@ -77,9 +77,8 @@ def test_the_recommended_mode_needs_the_movement_classifier(simulated):
     assert recommended_mode(older) == "per_dof"
     # asked for anyway, the gate mode says why it cannot (not a proposal without its gate)
     scorer = TrialScorer(older, session, scorer_trials(decoder, session))
-    for request in ({"mode": "gate"}, {"stages": ("gate",)}):
-        with pytest.raises(ValueError, match="gate: this decoder has no activity to act on"):
-            optimize_parameters(scorer, **request)
+    with pytest.raises(ValueError, match="gate: this decoder has no activity to act on"):
+        optimize_parameters(scorer, mode="gate")
 
 
 def test_the_api_default_is_the_gate_mode_and_the_paper_is_one_word_away(tmp_path, simulated):

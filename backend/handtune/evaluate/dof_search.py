@@ -210,7 +210,9 @@ def optimize_parameters(
     stages = check_stages(stages)
     if stages and mode == "uniform":
         raise ValueError("stages: tuned per DOF; use mode 'per_dof' or 'gate'")
-    lacking = registry.lacking_input(stages, scorer.inputs)  # else it would stay off unsaid
+    # The gate mode is the gate: without it the proposal would be no dead zone at all (a
+    # stage asked for in per_dof mode that cannot run merely stays off).
+    lacking = registry.lacking_input(("gate",), scorer.inputs) if mode == "gate" else None
     if lacking is not None:
         raise ValueError(f"{lacking[0].name}: {registry.no_input(*lacking)}")
     if (
